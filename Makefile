@@ -1,0 +1,37 @@
+# The two commands a user needs: `make demo` and `make test`. Every target sets up what is
+# missing first (apt packages, .venv, pinned pip packages, catkin build); setup is idempotent.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+ROSENV := source catkin_ws/devel/setup.bash &&
+
+.PHONY: setup test lint pytest bench sim demo clean
+
+setup:
+	@bash tools/setup.sh
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/vermin --no-tips --violations -t=3.8- --eval-annotations --backport dataclasses \
+	    box2d_sim/src box2d_sim/scripts drl_local_planner/src drl_local_planner/scripts
+
+pytest: setup
+	$(ROSENV) $(PY) -m pytest tests
+
+test: lint pytest
+
+bench: setup
+	$(ROSENV) $(PY) -m tests.benchmarks
+
+# Runs the simulator alone on the shipped default world (free-run, real time) with its own
+# master; watch it with `rostopic hz /scan` in another shell.
+sim: setup
+	$(ROSENV) $(PY) -m box2d_sim.run_standalone
+
+demo: setup
+	@echo "make demo arrives with the planner (issue: navigation stack). For now: make sim"
+	$(MAKE) sim
+
+clean:
+	rm -rf catkin_ws/build catkin_ws/devel

@@ -1,0 +1,1 @@
+"""training: Gym envs, D3QN + prioritized replay + curriculum, baselines, evaluation."""
