@@ -27,7 +27,7 @@ bench: setup
 # Runs the simulator alone on the shipped default world (free-run, real time) with its own
 # master; watch it with `rostopic hz /scan` in another shell.
 sim: setup
-	$(ROSENV) $(PY) -m box2d_sim.run_standalone
+	@bash tools/run_sim.sh $(ARGS)
 
 demo: setup
 	@echo "make demo arrives with the planner (issue: navigation stack). For now: make sim"

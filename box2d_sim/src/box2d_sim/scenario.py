@@ -1,0 +1,242 @@
+"""Seeded random scenarios with curriculum knobs (obstacle count, start-goal distance).
+
+A scenario is only returned when its start and goal are joined by a path the robot's
+footprint fits through: the static world is rasterised, dilated by the footprint radius
+(configuration space), and start and goal must lie in the same free 4-connected
+component. Moving obstacles are ignored for that check; they do not stay anywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import cv2
+import numpy as np
+
+from box2d_sim.errors import ScenarioError
+from box2d_sim.plugins import MovingObstacles, MovingObstaclesConfig
+from box2d_sim.world import RobotModel, World
+
+__all__ = ["Scenario", "ScenarioConfig", "generate_scenario", "sample_start_goal"]
+
+_WALL_THICKNESS = 0.1
+# Extra clearance around the footprint for start and goal cells (raster rounding).
+_CLEARANCE_MARGIN = 0.05
+# Start cells tried per obstacle layout before drawing a new layout.
+_STARTS_PER_LAYOUT = 5
+
+
+@dataclass
+class ScenarioConfig:
+    """Curriculum knobs; distances in metres."""
+
+    arena_size: float = 10.0  # square arena side
+    num_static: int = 20  # random boxes and circles
+    num_moving: int = 5  # people
+    min_goal_distance: float = 1.0  # straight-line start-goal distance
+    max_goal_distance: float = 8.0
+    static_size: Tuple[float, float] = (0.2, 0.8)  # side / diameter range
+    wall: bool = True  # boundary walls around the arena
+    max_attempts: int = 200  # obstacle layouts tried before giving up
+    moving_radius: float = 0.25
+    moving_speed: Tuple[float, float] = (0.3, 1.0)
+    grid_resolution: float = 0.05  # raster used for the path check
+    physics_hz: float = 50.0
+
+
+@dataclass
+class Scenario:
+    world: World
+    robot: str  # name of the robot in `world.robots`
+    start: Tuple[float, float, float]
+    goal: Tuple[float, float]
+    world_id: str
+
+
+def _validate(cfg: ScenarioConfig, model: RobotModel) -> None:
+    def fail(message: str) -> None:
+        raise ScenarioError(message)
+
+    if not (cfg.arena_size > 0 and math.isfinite(cfg.arena_size)):
+        fail(f"arena_size must be > 0, got {cfg.arena_size}")
+    if cfg.num_static < 0:
+        fail(f"num_static must be >= 0, got {cfg.num_static}")
+    if cfg.num_moving < 0:
+        fail(f"num_moving must be >= 0, got {cfg.num_moving}")
+    if cfg.min_goal_distance < 0:
+        fail(f"min_goal_distance must be >= 0, got {cfg.min_goal_distance}")
+    if cfg.min_goal_distance > cfg.max_goal_distance:
+        fail(
+            f"min_goal_distance {cfg.min_goal_distance} > max_goal_distance {cfg.max_goal_distance}"
+        )
+    lo, hi = cfg.static_size
+    if not 0 < lo <= hi:
+        fail(f"static_size needs 0 < min <= max, got {cfg.static_size}")
+    if hi >= cfg.arena_size:
+        fail(f"static_size {hi} does not fit a {cfg.arena_size} m arena")
+    if cfg.max_attempts < 1:
+        fail(f"max_attempts must be >= 1, got {cfg.max_attempts}")
+    if not 0 < cfg.grid_resolution <= 0.5 * model.bounding_radius:
+        fail(f"grid_resolution {cfg.grid_resolution} must be in (0, robot radius / 2]")
+    inner = cfg.arena_size - 2.0 * (model.bounding_radius + _CLEARANCE_MARGIN)
+    if cfg.wall:
+        inner -= _WALL_THICKNESS
+    if inner <= 0:
+        fail(
+            f"a {cfg.arena_size} m arena leaves no room for a robot of radius "
+            f"{model.bounding_radius}"
+        )
+    if cfg.min_goal_distance > inner * math.sqrt(2.0):
+        fail(
+            f"a {cfg.arena_size} m arena is too small for min_goal_distance "
+            f"{cfg.min_goal_distance} (at most {inner * math.sqrt(2.0):.2f} m fits)"
+        )
+
+
+def _world_id(cfg: ScenarioConfig, seed: int) -> str:
+    return (
+        f"scenario_seed{seed}_arena{cfg.arena_size:g}_static{cfg.num_static}"
+        f"_moving{cfg.num_moving}_goal{cfg.min_goal_distance:g}-{cfg.max_goal_distance:g}"
+    )
+
+
+def _build_static(cfg: ScenarioConfig, gen: np.random.Generator, world_seed: int) -> World:
+    world = World(seed=world_seed, physics_hz=cfg.physics_hz)
+    a = cfg.arena_size
+    world.bounds = (0.0, 0.0, a, a)
+    if cfg.wall:
+        half = 0.5 * _WALL_THICKNESS
+        # Walls sit just outside the arena so the whole [0, a]^2 square stays usable.
+        corners = [(-half, -half), (a + half, -half), (a + half, a + half), (-half, a + half)]
+        for i in range(4):
+            world.add_wall(f"wall_{i}", corners[i], corners[(i + 1) % 4], _WALL_THICKNESS)
+    lo, hi = cfg.static_size
+    for i in range(cfg.num_static):
+        if gen.random() < 0.5:
+            w, h = gen.uniform(lo, hi, 2)
+            reach = 0.5 * math.hypot(w, h)
+            cx, cy = gen.uniform(reach, a - reach, 2) if a > 2 * reach else (0.5 * a, 0.5 * a)
+            world.add_box(f"box_{i}", (cx, cy), (w, h), float(gen.uniform(-math.pi, math.pi)))
+        else:
+            r = 0.5 * gen.uniform(lo, hi)
+            cx, cy = gen.uniform(r, a - r, 2)
+            world.add_circle(f"circle_{i}", (cx, cy), r)
+    return world
+
+
+def _free_space(
+    world: World, bounds: Tuple[float, float, float, float], res: float, radius: float
+) -> np.ndarray:
+    """Configuration-space free mask over `bounds` as connected-component labels (0 = blocked)."""
+    xmin, ymin, xmax, ymax = bounds
+    cols = math.ceil((xmax - xmin) / res)
+    rows = math.ceil((ymax - ymin) / res)
+    occupied = world.rasterize(res, (xmin, ymin), cols, rows)
+    k = math.ceil((radius + _CLEARANCE_MARGIN) / res)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    # Outside the bounds counts as occupied even without walls: the robot must stay in.
+    padded = cv2.copyMakeBorder(occupied, k, k, k, k, cv2.BORDER_CONSTANT, value=100)
+    blocked = cv2.dilate(padded, kernel)[k:-k, k:-k]
+    free = (blocked == 0).astype(np.uint8)
+    _, labels = cv2.connectedComponents(free, connectivity=4)
+    return labels
+
+
+def _pick_start_goal(
+    labels: np.ndarray,
+    origin: Tuple[float, float],
+    res: float,
+    min_distance: float,
+    max_distance: float,
+    gen: np.random.Generator,
+) -> Optional[Tuple[Tuple[float, float], Tuple[float, float]]]:
+    rows, cols = np.nonzero(labels)
+    if rows.size == 0:
+        return None
+    xs = origin[0] + (cols + 0.5) * res
+    ys = origin[1] + (rows + 0.5) * res
+    for _ in range(_STARTS_PER_LAYOUT):
+        i = int(gen.integers(rows.size))
+        same = labels[rows, cols] == labels[rows[i], cols[i]]
+        d = np.hypot(xs - xs[i], ys - ys[i])
+        ok = np.flatnonzero(same & (d >= min_distance) & (d <= max_distance))
+        if ok.size:
+            j = int(ok[gen.integers(ok.size)])
+            return (float(xs[i]), float(ys[i])), (float(xs[j]), float(ys[j]))
+    return None
+
+
+def sample_start_goal(
+    world: World,
+    model: RobotModel,
+    cfg: ScenarioConfig,
+    gen: np.random.Generator,
+    bounds: Optional[Tuple[float, float, float, float]] = None,
+) -> Tuple[Tuple[float, float, float], Tuple[float, float]]:
+    """A start pose and goal in an existing world (e.g. loaded from a world file), joined by
+    a collision-free path for the footprint and `cfg.min/max_goal_distance` apart."""
+    bounds = bounds or world.bounds
+    if bounds is None:
+        raise ScenarioError("the world has no bounds to sample a start and goal in")
+    res = cfg.grid_resolution
+    labels = _free_space(world, bounds, res, model.bounding_radius)
+    pair = _pick_start_goal(
+        labels, bounds[:2], res, cfg.min_goal_distance, cfg.max_goal_distance, gen
+    )
+    if pair is None:
+        raise ScenarioError(
+            f"no start and goal {cfg.min_goal_distance:g}-{cfg.max_goal_distance:g} m apart "
+            f"with a free path for a {model.bounding_radius:g} m robot in this world"
+        )
+    (sx, sy), goal = pair
+    return (sx, sy, float(gen.uniform(-math.pi, math.pi))), goal
+
+
+def generate_scenario(
+    cfg: ScenarioConfig, model: RobotModel, seed: int, robot_name: str = "robot"
+) -> Scenario:
+    """A world with random obstacles, the robot at a start pose, and a reachable goal."""
+    _validate(cfg, model)
+    # One stream lays out the scenario, another seeds the world (noise, people), so
+    # changing the number of layout draws never shifts the sensor noise.
+    layout_seq, world_seq = np.random.SeedSequence(seed).spawn(2)
+    gen = np.random.default_rng(layout_seq)
+    world_seed = int(world_seq.generate_state(1)[0])
+    for _ in range(cfg.max_attempts):
+        world = _build_static(cfg, gen, world_seed)
+        arena = (0.0, 0.0, cfg.arena_size, cfg.arena_size)
+        labels = _free_space(world, arena, cfg.grid_resolution, model.bounding_radius)
+        pair = _pick_start_goal(
+            labels,
+            (0.0, 0.0),
+            cfg.grid_resolution,
+            cfg.min_goal_distance,
+            cfg.max_goal_distance,
+            gen,
+        )
+        if pair is None:
+            continue
+        (sx, sy), goal = pair
+        start = (sx, sy, float(gen.uniform(-math.pi, math.pi)))
+        world.add_robot(robot_name, model, start)
+        if cfg.num_moving:
+            people = MovingObstaclesConfig(
+                count=cfg.num_moving,
+                radius=cfg.moving_radius,
+                speed=cfg.moving_speed,
+                bounds=(0.0, 0.0, cfg.arena_size, cfg.arena_size),
+            )
+            try:
+                world.add_plugin(MovingObstacles("moving_obstacles", people))
+            except ScenarioError:
+                continue
+        return Scenario(world, robot_name, start, goal, _world_id(cfg, seed))
+    lo, hi = cfg.static_size
+    raise ScenarioError(
+        f"cannot place {cfg.num_static} static obstacles of size {lo:g}-{hi:g} m in a "
+        f"{cfg.arena_size:g} m arena with a reachable start and goal "
+        f"{cfg.min_goal_distance:g}-{cfg.max_goal_distance:g} m apart "
+        f"after {cfg.max_attempts} attempts"
+    )

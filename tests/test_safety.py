@@ -1,0 +1,273 @@
+"""Safety filters, each alone, then composed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drl_local_planner.safety import (
+    ZERO_TWIST,
+    CostmapView,
+    SafetyConfig,
+    SafetyError,
+    SafetyLayer,
+    StalenessGuard,
+    StopZone,
+    VelocityLimiter,
+    finite_guard,
+)
+
+# 5 x 5 m grid at 0.05 m, origin (0, 0); cell mx covers x in [0.05 mx, 0.05 (mx + 1)).
+# The round robot (r = 0.2 m) stands at (2.0, 2.5) facing +x: its front is at x = 2.2.
+RES = 0.05
+POSE = (2.0, 2.5, 0.0)
+
+
+def grid_with(cells=()):
+    grid = np.zeros((100, 100), dtype=np.int8)
+    for my, mx in cells:
+        grid[my, mx] = 100
+    return grid
+
+
+def wall_ahead():
+    # lethal cells at x in [2.30, 2.35): 0.1 m ahead of the footprint, y from 2.25 to 2.80
+    return grid_with((my, 46) for my in range(45, 56))
+
+
+def view(grid, pose=POSE):
+    return CostmapView(grid=grid, resolution=RES, origin_xy=(0.0, 0.0), robot_pose=pose)
+
+
+# --------------------------------------------------------------------------- staleness
+
+
+def test_staleness_guard():
+    guard = StalenessGuard({"costmap": 0.5, "odom": 0.3})
+    assert guard.check(10.0, {"costmap": 9.6, "odom": 9.8}) is None
+    assert guard.check(10.0, {"costmap": 9.4, "odom": 9.8}) == (
+        "costmap is 0.600 s old (timeout 0.500 s)"
+    )
+    assert guard.check(10.0, {"costmap": 9.9}) == "no odom received yet"
+    assert guard.check(10.0, {"costmap": 9.9, "odom": None}) == "no odom received yet"
+    reason = guard.check(10.0, {"costmap": 11.0, "odom": 10.0})
+    assert reason is not None and "in the future" in reason
+    assert "not finite" in guard.check(10.0, {"costmap": float("nan"), "odom": 10.0})
+    assert "not finite" in guard.check(float("inf"), {"costmap": 10.0, "odom": 10.0})
+    # fresh again after stale
+    assert guard.check(20.0, {"costmap": 19.9, "odom": 19.9}) is None
+    with pytest.raises(SafetyError, match="timeout of odom"):
+        StalenessGuard({"odom": 0.0})
+
+
+# --------------------------------------------------------------------------- finite guard
+
+
+def test_finite_guard():
+    assert finite_guard((0.2, -0.3)) is None
+    assert finite_guard((0.2, float("nan"))) == "command holds 1 non-finite value(s)"
+    q = np.zeros(28)
+    q[[3, 5]] = [np.inf, -np.inf]
+    assert finite_guard(q, "Q values") == "Q values holds 2 non-finite value(s)"
+    assert finite_guard(np.zeros((3, 60, 60), np.float32), "observation") is None
+    assert finite_guard("fast", "command") == "command is not numeric"
+    assert finite_guard([], "command") == "command is empty"
+
+
+# --------------------------------------------------------------------------- limiter
+
+
+def test_velocity_limiter_clamps_speed():
+    lim = VelocityLimiter(max_v=0.6, min_v=0.0, max_w=0.9, max_acc_v=100.0, max_acc_w=100.0)
+    assert lim.limit((1.0, 2.0), (0.6, 0.9), 0.2) == (0.6, 0.9)
+    assert lim.limit((-0.5, -2.0), (0.0, 0.0), 0.2) == (0.0, -0.9)
+    assert lim.limit((0.3, 0.1), (0.0, 0.0), 0.2) == (0.3, 0.1)
+
+
+def test_velocity_limiter_clamps_acceleration():
+    lim = VelocityLimiter(max_v=0.6, min_v=-0.2, max_w=0.9, max_acc_v=0.5, max_acc_w=1.0)
+    # 0.5 m/s^2 * 0.2 s = 0.1 m/s; 1 rad/s^2 * 0.2 s = 0.2 rad/s
+    v, w = lim.limit((0.6, -0.9), (0.0, 0.9), 0.2)
+    assert (v, w) == pytest.approx((0.1, 0.7))
+    v, w = lim.limit((-0.2, 0.9), (0.3, 0.0), 0.2)
+    assert (v, w) == pytest.approx((0.2, 0.2))
+    # no time passed (or time went back): no change at all
+    assert lim.limit((0.6, 0.9), (0.3, 0.1), 0.0) == pytest.approx((0.3, 0.1))
+    assert lim.limit((0.6, 0.9), (0.3, 0.1), -1.0) == pytest.approx((0.3, 0.1))
+    with pytest.raises(SafetyError, match=r"min_v 0\.5 > max_v 0\.2"):
+        VelocityLimiter(max_v=0.2, min_v=0.5)
+    with pytest.raises(SafetyError, match="max_acc_v must be finite and > 0"):
+        VelocityLimiter(max_acc_v=0.0)
+
+
+def test_default_limits_let_every_training_action_through():
+    lim = VelocityLimiter()
+    # the policy may jump from (0, -0.9) to (0.6, 0.9) in one 0.2 s period, as in training
+    assert lim.limit((0.6, 0.9), (0.0, -0.9), 0.2) == pytest.approx((0.6, 0.9))
+
+
+# --------------------------------------------------------------------------- stop zone
+
+
+def test_stop_zone_obstacle_ahead_stops_full_speed():
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    grid = wall_ahead()
+    # 0.6 m/s for 0.2 s: front at 2.32 >= 2.30 -> stop
+    reason = zone.check(view(grid), (0.6, 0.0))
+    assert reason is not None and "lethal" in reason
+    # 0.4 m/s: front at 2.28 < 2.30 -> allowed
+    assert zone.check(view(grid), (0.4, 0.0)) is None
+    # rotating in place does not move a round footprint
+    assert zone.check(view(grid), (0.0, 0.9)) is None
+    assert zone.check(view(grid), (0.0, -0.9)) is None
+
+
+def test_stop_zone_ignores_obstacles_behind_and_beside():
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    behind = grid_with((my, 34) for my in range(45, 56))  # x in [1.70, 1.75)
+    assert zone.check(view(behind), (0.6, 0.0)) is None
+    # beside: y in [2.75, 2.80), the footprint reaches 2.70
+    beside = grid_with((55, mx) for mx in range(30, 60))
+    assert zone.check(view(beside), (0.6, 0.0)) is None
+    # turning towards it: 0.6 m/s at 0.9 rad/s for 0.2 s drifts left by only 0.011 m
+    assert zone.check(view(beside), (0.6, 0.9)) is None
+    assert zone.check(view(grid_with()), (0.6, 0.9)) is None
+
+
+def test_stop_zone_follows_the_robot_heading():
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    # facing +y, the wall at x = 2.30 is on the right: no stop
+    assert zone.check(view(wall_ahead(), (2.0, 2.5, math.pi / 2)), (0.6, 0.0)) is None
+    # a wall 0.1 m beyond the front when facing +y: y in [2.80, 2.85)
+    north = grid_with((56, mx) for mx in range(30, 50))
+    assert zone.check(view(north, (2.0, 2.5, math.pi / 2)), (0.6, 0.0)) is not None
+
+
+def test_stop_zone_rectangular_footprint_turning_into_a_wall():
+    rect = [[0.3, 0.1], [0.3, -0.1], [-0.3, -0.1], [-0.3, 0.1]]
+    zone = StopZone(footprint=rect, horizon=0.2)
+    # wall at y in [2.65, 2.70); the long side is at y = 2.6
+    wall = grid_with((53, mx) for mx in range(30, 60))
+    assert zone.check(view(wall), (0.0, 0.0)) is None
+    assert zone.check(view(wall), (0.6, 0.0)) is None
+    # turning 0.9 rad/s for 0.2 s lifts the front-left corner to y = 2.652 -> stop
+    assert zone.check(view(wall), (0.0, 0.9)) is not None
+    # 0.3 rad/s: corner at 2.618 -> fine
+    assert zone.check(view(wall), (0.0, 0.3)) is None
+
+
+def test_stop_zone_footprint_already_touching_blocks_motion():
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    grid = grid_with([(50, 43)])  # x in [2.15, 2.20): inside the footprint now
+    assert zone.check(view(grid), (0.0, 0.5)) is not None
+
+
+def test_stop_zone_arc_matches_the_unicycle():
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    poses = zone.arc_poses((1.0, 2.0, 0.5), (0.6, 0.9), 0.025)
+    th = 0.5 + 0.9 * 0.2
+    r = 0.6 / 0.9
+    assert poses[0] == pytest.approx([1.0, 2.0, 0.5])
+    assert poses[-1] == pytest.approx(
+        [1.0 + r * (math.sin(th) - math.sin(0.5)), 2.0 - r * (math.cos(th) - math.cos(0.5)), th]
+    )
+    steps = np.hypot(*np.diff(poses[:, :2], axis=0).T)
+    assert steps.max() <= 0.025 + 1e-9
+
+
+def test_stop_zone_bad_inputs_stop():
+    zone = StopZone()
+    assert zone.check(view(grid_with(), (float("nan"), 2.5, 0.0)), (0.1, 0.0)) is not None
+    bad = CostmapView(grid=grid_with(), resolution=0.0, origin_xy=(0.0, 0.0), robot_pose=POSE)
+    assert zone.check(bad, (0.1, 0.0)) is not None
+    # outside the grid nothing is lethal
+    assert zone.check(view(grid_with(), (-5.0, -5.0, 0.0)), (0.6, 0.0)) is None
+
+
+# --------------------------------------------------------------------------- composed
+
+
+def fresh(now=10.0):
+    return {"costmap": now - 0.1, "odom": now - 0.05, "plan": now - 1.0}
+
+
+def test_safety_layer_passes_a_good_command():
+    layer = SafetyLayer()
+    cmd, reasons = layer.filter((0.4, 0.3), 10.0, fresh(), view(grid_with()))
+    assert cmd == pytest.approx((0.4, 0.3)) and reasons == []
+
+
+def test_safety_layer_stops_on_each_fault():
+    layer = SafetyLayer()
+    free = view(grid_with())
+    cmd, reasons = layer.filter((0.6, 0.0), 10.0, {**fresh(), "odom": 9.0}, free)
+    assert cmd == ZERO_TWIST and reasons == ["odom is 1.000 s old (timeout 0.500 s)"]
+    cmd, reasons = layer.filter((0.6, 0.0), 10.0, fresh(), free, {"Q values": [0.0, np.nan]})
+    assert cmd == ZERO_TWIST and reasons == ["Q values holds 1 non-finite value(s)"]
+    cmd, reasons = layer.filter((np.inf, 0.0), 10.0, fresh(), free)
+    assert cmd == ZERO_TWIST and "command holds" in reasons[0]
+    cmd, reasons = layer.filter((0.6, 0.0), 10.0, fresh(), view(wall_ahead()))
+    assert cmd == ZERO_TWIST and "stop zone" in reasons[0]
+    cmd, reasons = layer.filter((0.6, 0.0), 10.0, fresh(), None)
+    assert cmd == ZERO_TWIST and reasons == ["stop zone: no costmap"]
+    cmd, reasons = layer.filter((0.6, 0.0, 1.0), 10.0, fresh(), free)
+    assert cmd == ZERO_TWIST and "(v, w)" in reasons[0]
+    cmd, reasons = layer.filter("go", 10.0, fresh(), free)
+    assert cmd == ZERO_TWIST and reasons
+
+
+def test_safety_layer_stop_is_immediate_then_ramps_up():
+    cfg = SafetyConfig(max_acc_v=1.0, max_acc_w=2.0)  # 0.2 m/s and 0.4 rad/s per period
+    layer = SafetyLayer(cfg)
+    free = view(grid_with())
+    speeds = [
+        layer.filter((0.6, 0.0), 10.0 + 0.2 * k, fresh(10.0 + 0.2 * k), free)[0][0]
+        for k in range(4)
+    ]
+    assert speeds == pytest.approx([0.2, 0.4, 0.6, 0.6])
+    # an obstacle appears: zero at once, not 0.4
+    cmd, _ = layer.filter((0.6, 0.0), 11.0, fresh(11.0), view(wall_ahead()))
+    assert cmd == ZERO_TWIST
+    cmd, _ = layer.filter((0.6, 0.0), 11.2, fresh(11.2), free)
+    assert cmd == pytest.approx((0.2, 0.0))
+
+
+def test_safety_layer_allows_rotation_in_front_of_a_wall():
+    layer = SafetyLayer()
+    cmd, reasons = layer.filter((0.0, 0.9), 10.0, fresh(), view(wall_ahead()))
+    assert cmd == pytest.approx((0.0, 0.9)) and reasons == []
+
+
+def test_safety_config_unknown_key():
+    with pytest.raises(SafetyError, match=r"unknown safety config key.*max_speed"):
+        SafetyConfig.from_dict({"max_speed": 1.0})
+    assert SafetyConfig.from_dict({"max_v": 0.4}).max_v == 0.4
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    commands=st.lists(st.tuples(any_float, any_float), min_size=1, max_size=8),
+    ages=st.lists(st.floats(-1.0, 2.0), min_size=8, max_size=8),
+)
+def test_safety_layer_output_is_always_finite_and_limited(commands, ages):
+    cfg = SafetyConfig(max_acc_v=1.0, max_acc_w=2.0)
+    layer = SafetyLayer(cfg)
+    free = view(grid_with())
+    prev = ZERO_TWIST
+    for k, command in enumerate(commands):
+        now = 10.0 + 0.2 * k
+        stamps = {"costmap": now - ages[k], "odom": now - 0.01, "plan": now}
+        (v, w), reasons = layer.filter(command, now, stamps, free)
+        assert math.isfinite(v) and math.isfinite(w)
+        assert cfg.min_v <= v <= cfg.max_v and abs(w) <= cfg.max_w
+        if (v, w) != ZERO_TWIST:
+            assert not reasons
+            assert abs(v - prev[0]) <= 0.2 + 1e-9 and abs(w - prev[1]) <= 0.4 + 1e-9
+        prev = (v, w)
