@@ -303,7 +303,85 @@ def test_obstacle_in_stop_zone_zeroes_the_command(ros_nodes, rospy_client):
 
 
 def test_shutdown_publishes_zero(planner):
-    robot, client, process = _drive_goal(planner)
+    robot, _client, process = _drive_goal(planner)
     process.stop()
     time.sleep(0.5)
     assert robot.cmds[-1].linear.x == 0.0 and robot.cmds[-1].angular.z == 0.0
+
+
+def test_random_messages_on_every_input_never_break_the_limits(planner, rospy_client):
+    """Hypothesis throws random grids, updates, odometry, maps and goals at the node."""
+    from geometry_msgs.msg import PoseStamped
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+    from map_msgs.msg import OccupancyGridUpdate
+    from nav_msgs.msg import OccupancyGrid, Odometry
+
+    robot, client, process = _drive_goal(planner)
+    ns = robot.ns
+    pubs = {
+        "costmap": robot.costmap_pub,
+        "updates": rospy_client.Publisher(
+            f"{ns}/move_base/local_costmap/costmap_updates", OccupancyGridUpdate, queue_size=10
+        ),
+        "odom": robot.odom_pub,
+        "map": robot.map_pub,
+        "goal": rospy_client.Publisher(f"{ns}/move_base_simple/goal", PoseStamped, queue_size=10),
+    }
+    time.sleep(1.0)
+    floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
+    small = st.integers(min_value=0, max_value=70)
+
+    def grid(width, height, res, values, ox, frame):
+        msg = OccupancyGrid()
+        msg.header.frame_id = frame
+        msg.header.stamp = rospy_client.Time.now()
+        msg.info.width, msg.info.height, msg.info.resolution = width, height, res
+        msg.info.origin.position.x = ox
+        msg.info.origin.orientation.w = 1.0
+        msg.data = values
+        return msg
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(
+        kind=st.sampled_from(sorted(pubs)),
+        width=small,
+        height=small,
+        res=floats,
+        values=st.lists(st.integers(min_value=-128, max_value=127), max_size=400),
+        number=floats,
+        frame=st.sampled_from(["odom", "map", "", "nowhere"]),
+    )
+    def throw(kind, width, height, res, values, number, frame):
+        if kind in ("costmap", "map"):
+            msg = grid(width, height, res, values, number, frame)
+        elif kind == "updates":
+            msg = OccupancyGridUpdate(x=width, y=height, width=width, height=height, data=values)
+            msg.header.frame_id = frame
+        elif kind == "odom":
+            msg = Odometry()
+            msg.header.stamp = rospy_client.Time.now()
+            msg.twist.twist.linear.x, msg.twist.twist.angular.z = number, -number
+        else:
+            msg = PoseStamped()
+            msg.header.frame_id = frame
+            msg.pose.position.x, msg.pose.position.y = number, 1.0
+            msg.pose.orientation.w = 1.0
+        pubs[kind].publish(msg)
+        time.sleep(0.02)
+
+    throw()
+    time.sleep(1.0)
+    assert process.alive(), process.log()
+    previous = None
+    for cmd in robot.cmds:
+        v, w = cmd.linear.x, cmd.angular.z
+        assert math.isfinite(v) and math.isfinite(w)
+        assert 0.0 <= v <= 0.6 + 1e-9 and abs(w) <= 0.9 + 1e-9
+        if previous is not None and (v, w) != (0.0, 0.0):
+            # Acceleration limit 3 m/s^2 over a 0.2 s period (stops may be immediate).
+            assert abs(v - previous[0]) <= 0.6 + 1e-9
+        previous = (v, w)
+    client.cancel_all_goals()
+    pubs["updates"].unregister()
+    pubs["goal"].unregister()
