@@ -185,7 +185,7 @@ def straight_path(
     """A straight line start -> goal (N, 2): the plan when there is no map to plan on."""
     start = np.asarray(start_xy[:2], dtype=np.float64)
     goal = np.asarray(goal_xy[:2], dtype=np.float64)
-    count = max(2, int(math.ceil(np.linalg.norm(goal - start) / spacing)) + 1)
+    count = max(2, math.ceil(float(np.linalg.norm(goal - start)) / spacing) + 1)
     return np.linspace(start, goal, count)
 
 
