@@ -29,9 +29,11 @@ bench: setup
 sim: setup
 	@bash tools/run_sim.sh $(ARGS)
 
+# The whole graph headless with its own master: simulator, costmap, DRL planner, rosbag, a goal
+# tour; writes output/bringup-*/ (run.bag, metrics.json, trajectory.png, node logs).
+# Options go in ARGS, e.g. `make demo ARGS="--real-time-factor 0 --goals '2,1 4,2'"`.
 demo: setup
-	@echo "make demo arrives with the planner (issue: navigation stack). For now: make sim"
-	$(MAKE) sim
+	$(ROSENV) rosrun drl_local_planner bringup $(ARGS)
 
 clean:
 	rm -rf catkin_ws/build catkin_ws/devel

@@ -6,3 +6,9 @@ find_package(catkin REQUIRED)
 catkin_python_setup()
 
 catkin_package()
+
+catkin_install_python(PROGRAMS
+  scripts/costmap_node
+  scripts/planner_node
+  scripts/bringup
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})

@@ -13,10 +13,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tests.benchmarks import bench_sim
+from tests.benchmarks import bench_planner, bench_sim
 from tests.rosgraph_harness import RosGraph
 
-SUITES = {"sim": bench_sim.run}
+SUITES = {"sim": bench_sim.run, "planner": bench_planner.run}
 
 
 def main() -> int:

@@ -68,6 +68,10 @@ class PlannerNodeConfig:
     num_threads: int = 1
     controller_frequency: float = 5.0
     """Commands per second; the training control rate (0.2 s) by default."""
+    cycle_on_costmap: bool = True
+    """Run each control cycle as soon as a new costmap arrives (at most controller_frequency,
+    and at least once per period), so a command uses the newest map; false = a fixed timer
+    like move_base."""
     global_frame: str = "map"
     robot_base_frame: str = "base_link"
     costmap_topic: str = "move_base/local_costmap/costmap"
@@ -181,6 +185,7 @@ class PlannerNode:
         self.period = period
 
         self._lock = threading.Lock()
+        self._new_costmap = threading.Condition(self._lock)
         self._grid: Optional[ros_grid.Grid] = None
         self._odom: Optional[Odometry] = None
         self._static_map: Optional[ros_grid.Grid] = None
@@ -241,6 +246,7 @@ class PlannerNode:
             return
         with self._lock:
             self._grid = grid
+            self._new_costmap.notify_all()
 
     def _on_costmap_update(self, msg) -> None:
         with self._lock:
@@ -248,6 +254,7 @@ class PlannerNode:
                 return
             try:
                 self._grid = ros_grid.apply_update(self._grid, msg)
+                self._new_costmap.notify_all()
             except ros_grid.GridError as err:
                 self._warn("grid_update", f"costmap update rejected: {err}")
                 self._grid = None
@@ -288,10 +295,12 @@ class PlannerNode:
     def _publish_zero(self) -> None:
         self.cmd_pub.publish(Twist())
 
-    def _lookup(self, target: str, source: str) -> Tuple[Tuple[float, float, float], float]:
+    def _lookup(
+        self, target: str, source: str, timeout: float = 0.05
+    ) -> Tuple[Tuple[float, float, float], float]:
         """((x, y, yaw) of `source` in `target`, stamp of the newest transform); tf2 errors."""
         transform = self.tf_buffer.lookup_transform(
-            target, source, rospy.Time(0), rospy.Duration(0.05)
+            target, source, rospy.Time(0), rospy.Duration(timeout)
         )
         return transform_to_pose2d(transform), transform.header.stamp.to_sec()
 
@@ -299,7 +308,8 @@ class PlannerNode:
         """A global plan in the global frame from the robot to the goal (GoalRejected)."""
         cfg = self.cfg
         try:
-            (rx, ry, _), _ = self._lookup(cfg.global_frame, cfg.robot_base_frame)
+            # At start-up tf may still be filling: give it a moment before rejecting.
+            (rx, ry, _), _ = self._lookup(cfg.global_frame, cfg.robot_base_frame, timeout=2.0)
         except tf2_ros.TransformException as err:
             raise GoalRejected(f"no robot pose in {cfg.global_frame}: {err}") from None
         with self._lock:
@@ -404,12 +414,29 @@ class PlannerNode:
                 except GoalRejected as err:
                     self._warn("replan", f"replanning failed, keeping the old plan: {err}")
             try:
-                rate.sleep()
+                self._wait_for_next_cycle(rate, now)
             except rospy.ROSInterruptException:
                 break
         self._publish_zero()
         if self.server.is_active():
             self.server.set_aborted(result, "planner shutting down")
+
+    def _wait_for_next_cycle(self, rate, cycle_start: float) -> None:
+        if not self.cfg.cycle_on_costmap:
+            rate.sleep()
+            return
+        # No faster than controller_frequency: a new map within the period waits its turn.
+        with self._lock:
+            stamp = self._grid.stamp if self._grid is not None else None
+        earliest = cycle_start + 0.9 * self.period
+        while rospy.get_time() < earliest and not rospy.is_shutdown():
+            rospy.sleep(0.002)
+        with self._lock:
+            current = self._grid.stamp if self._grid is not None else None
+            if current == stamp:
+                # Wall-clock wait, bounded: a costmap that never comes still gives a cycle
+                # (which then sees the stale input and sends zero).
+                self._new_costmap.wait(timeout=self.period)
 
     def _cycle(self, path_global: np.ndarray, monitor: GoalMonitor, now: float):
         """One control cycle; publishes cmd_vel. Returns (goal status, robot xy in global)."""
