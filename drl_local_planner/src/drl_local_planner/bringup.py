@@ -749,6 +749,12 @@ def _drive(opts: _Options, group: ProcessGroup) -> Dict[str, Any]:
     try:
         _wait_ready(group, observer, client, opts.bag, opts.setup_timeout)
         run["planner"] = _planner_params()
+        if run["planner"].get("model_trained") is False:
+            print(
+                f"bringup: WARNING: the planner's model {run['planner'].get('model')} is "
+                "UNTRAINED (random weights): expect no goal to be reached",
+                flush=True,
+            )
         _settle(group, SETTLE_S)
         start = observer.last_position() or (1.0, 1.0)
         run["start"] = start
@@ -812,7 +818,8 @@ def _write_outputs(opts: _Options, run: Dict[str, Any], master_uri: str) -> Dict
         resolution=resolution,
         origin=origin,
         collision_xy=collisions,
-        title=format_summary(summary).replace("summary: ", "", 1),
+        title=format_summary(summary).replace("summary: ", "", 1)
+        + ("  [UNTRAINED model]" if planner.get("model_trained") is False else ""),
     )
     return summary
 
