@@ -1,0 +1,115 @@
+"""The in-process Gym env: the env contract, determinism, reward and termination."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from training.envs import InProcessNavEnv, NavEnvConfig, NavTask, RewardConfig, make_vec_env
+
+SMALL = NavEnvConfig(
+    sim={
+        "generate": True,
+        "num_static_obstacles": 6,
+        "num_moving_obstacles": 2,
+        "max_goal_distance": 4.0,
+    }
+)
+
+
+def test_check_env_passes():
+    check_env(InProcessNavEnv(SMALL), skip_render_check=True)
+
+
+def _rollout(seed: int, steps: int = 40):
+    env = InProcessNavEnv(SMALL)
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(99)
+    trace = [(obs["maps"].copy(), obs["vector"].copy())]
+    rewards, flags = [], []
+    for _ in range(steps):
+        obs, reward, term, trunc, step_info = env.step(int(rng.integers(28)))
+        trace.append((obs["maps"].copy(), obs["vector"].copy()))
+        rewards.append(reward)
+        flags.append((term, trunc, step_info["pose"]))
+        if term or trunc:
+            obs, _ = env.reset()
+    return info["world_id"], trace, rewards, flags
+
+
+def test_same_seed_same_episode_other_seed_differs():
+    a, b, c = _rollout(3), _rollout(3), _rollout(4)
+    assert a[0] == b[0]
+    for (ma, va), (mb, vb) in zip(a[1], b[1]):
+        np.testing.assert_array_equal(ma, mb)
+        np.testing.assert_array_equal(va, vb)
+    assert a[2] == b[2] and a[3] == b[3]
+    assert a[0] != c[0]
+
+
+def test_observation_is_in_range_and_goal_in_robot_frame():
+    env = InProcessNavEnv(SMALL)
+    obs, info = env.reset(seed=1)
+    assert obs["maps"].shape == (3, 60, 60) and obs["maps"].dtype == np.float32
+    assert obs["maps"].min() >= 0.0 and obs["maps"].max() <= 1.0
+    # At reset the three history frames are the same frame.
+    np.testing.assert_array_equal(obs["maps"][0], obs["maps"][2])
+    gx, gy = obs["vector"][:2]
+    distance = np.hypot(info["goal"][0] - info["start"][0], info["goal"][1] - info["start"][1])
+    # The local goal is at the look-ahead (2 m) along the path or the goal itself if closer.
+    assert np.hypot(gx, gy) <= max(2.0, distance) + 1e-3
+
+
+def test_reward_by_hand():
+    task = NavTask(RewardConfig(progress_per_metre=100.0), max_steps=3)
+    task.start((0.0, 0.0), (1.0, 0.0))
+    reward, term, trunc, facts = task.step((0.1, 0.0), collided=False)
+    assert reward == pytest.approx(-5.0 + 100.0 * 0.1)
+    assert (term, trunc) == (False, False)
+    reward, term, trunc, facts = task.step((0.85, 0.0), collided=False)
+    assert reward == pytest.approx(-5.0 + 100.0 * 0.75 + 500.0)
+    assert term and not trunc and facts["arrived"]
+
+    task.start((0.0, 0.0), (1.0, 0.0))
+    reward, term, trunc, facts = task.step((0.05, 0.0), collided=True)
+    assert reward == pytest.approx(-5.0 + 5.0 - 500.0)
+    assert term and not trunc and facts["collision"] and not facts["arrived"]
+
+
+def test_truncated_at_the_step_limit_not_terminated():
+    task = NavTask(RewardConfig(), max_steps=2)
+    task.start((0.0, 0.0), (5.0, 0.0))
+    assert task.step((0.0, 0.0), False)[1:3] == (False, False)
+    _, term, trunc, facts = task.step((0.0, 0.0), False)
+    assert (term, trunc) == (False, True) and facts["timeout"]
+
+
+def test_vec_env_auto_resets_and_reports_episodes():
+    vec = make_vec_env(2, seed=0, sim=dict(SMALL.sim), max_steps=5)
+    obs, _ = vec.reset(seed=0)
+    assert obs["maps"].shape == (2, 3, 60, 60)
+    finished = []
+    for _ in range(6):
+        *_, infos = vec.step(np.array([3, 3]))  # (v, w) = (0, 0)
+        finished += [info["episode"] for info in infos if "episode" in info]
+    assert finished and all(e["length"] <= 5 for e in finished)
+    assert any(e["timeout"] for e in finished)
+
+
+def test_curriculum_params_apply_at_reset():
+    env = InProcessNavEnv(SMALL)
+    env.set_curriculum(
+        {
+            "num_static_obstacles": 0,
+            "num_moving_obstacles": 0,
+            "min_goal_distance": 1.0,
+            "max_goal_distance": 1.5,
+        }
+    )
+    _, info = env.reset(seed=0)
+    assert "static0_moving0" in info["world_id"]
+    distance = np.hypot(info["goal"][0] - info["start"][0], info["goal"][1] - info["start"][1])
+    assert 1.0 - 1e-6 <= distance <= 1.5 + 1e-6
+    with pytest.raises(ValueError, match="unknown scenario key"):
+        env.set_curriculum({"obstacles": 3})

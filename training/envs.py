@@ -1,0 +1,343 @@
+"""Gymnasium envs over the project's own core classes (no second copy of anything).
+
+`InProcessNavEnv` calls the simulator core (`box2d_sim.simulation.Simulation`), the costmap
+core (`drl_local_planner.costmap.LocalCostmap`, updated exactly as `costmap_node` does it),
+the global planner and the planner's `ObservationBuilder` directly. The ROS bridge env
+(`training.ros_env`) drives the same classes through topics and services; `NavTask` holds
+what both share: the reward, termination and the episode's global path.
+
+Observation: `{"maps": float32 (3, 60, 60) oldest..newest, "vector": float32 (goal x, goal y
+in the robot frame, v, w)}`. Action: Discrete(28), the paper's action table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Dict, List, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+
+from box2d_sim.simulation import Simulation, SimulationConfig
+from drl_local_planner.actions import ActionTable
+from drl_local_planner.costmap import CostmapConfig, LocalCostmap, ScanInput
+from drl_local_planner.global_planner import PlanningError, plan_path
+from drl_local_planner.observation import Observation, ObservationBuilder, ObservationConfig
+from drl_local_planner.planner import straight_path
+
+__all__ = [
+    "InProcessNavEnv",
+    "NavEnvConfig",
+    "NavTask",
+    "RewardConfig",
+    "VecNavEnv",
+    "make_vec_env",
+]
+
+#: Scenario keys the curriculum may change at each reset (SimulationConfig names).
+CURRICULUM_KEYS = (
+    "num_static_obstacles",
+    "num_moving_obstacles",
+    "min_goal_distance",
+    "max_goal_distance",
+    "arena_size",
+)
+
+
+@dataclass
+class RewardConfig:
+    """The paper's reward; every weight is a config value."""
+
+    arrival: float = 500.0
+    collision: float = -500.0
+    step: float = -5.0
+    progress_per_metre: float = 100.0
+    """eps: reward per metre of progress towards the goal. The paper's eps = 10 only adds up
+    with distances in 0.1 m cells, i.e. 100 per metre; see README (reward scale)."""
+    goal_tolerance: float = 0.2
+
+
+@dataclass
+class NavEnvConfig:
+    sim: Dict[str, Any] = field(default_factory=lambda: {"generate": True})
+    """SimulationConfig fields (the scenario generator by default)."""
+    costmap: Dict[str, Any] = field(default_factory=dict)
+    """CostmapConfig fields (defaults match costmap_node's)."""
+    observation: Dict[str, Any] = field(default_factory=dict)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    max_steps: int = 300
+    plan_resolution: float = 0.05
+    """Raster of the static world for the episode's global path [m]."""
+
+    @classmethod
+    def from_dict(cls, data: Optional[Dict[str, Any]]) -> NavEnvConfig:
+        data = dict(data or {})
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"env config: unknown key(s) {unknown}")
+        reward = data.pop("reward", {})
+        if isinstance(reward, dict):
+            reward = RewardConfig(**reward)
+        return cls(reward=reward, **data)
+
+
+class NavTask:
+    """Reward, termination and global path of one episode; shared by both transports."""
+
+    def __init__(self, reward: RewardConfig, max_steps: int) -> None:
+        self.reward_cfg = reward
+        self.max_steps = max_steps
+        self.goal = (0.0, 0.0)
+        self.steps = 0
+        self.previous_distance = 0.0
+
+    def start(self, robot_xy, goal_xy) -> None:
+        self.goal = (float(goal_xy[0]), float(goal_xy[1]))
+        self.steps = 0
+        self.previous_distance = self.distance(robot_xy)
+
+    def distance(self, robot_xy) -> float:
+        return math.hypot(self.goal[0] - robot_xy[0], self.goal[1] - robot_xy[1])
+
+    def step(self, robot_xy, collided: bool) -> Tuple[float, bool, bool, Dict[str, Any]]:
+        """(reward, terminated, truncated, facts) after one control period."""
+        cfg = self.reward_cfg
+        self.steps += 1
+        distance = self.distance(robot_xy)
+        arrived = distance < cfg.goal_tolerance
+        reward = cfg.step + cfg.progress_per_metre * (self.previous_distance - distance)
+        if collided:
+            reward += cfg.collision
+        elif arrived:
+            reward += cfg.arrival
+        self.previous_distance = distance
+        terminated = bool(collided or arrived)
+        truncated = bool(not terminated and self.steps >= self.max_steps)
+        facts = {
+            "arrived": bool(arrived and not collided),
+            "collision": bool(collided),
+            "timeout": truncated,
+            "distance": distance,
+        }
+        return float(reward), terminated, truncated, facts
+
+
+def global_path(static_grid, resolution, origin, start_xy, goal_xy, robot_radius) -> np.ndarray:
+    """The episode's plan: A* on the static raster, a straight line if A* finds none."""
+    try:
+        return plan_path(static_grid, resolution, origin, start_xy, goal_xy, robot_radius)
+    except PlanningError:
+        # The generator guarantees a path for the footprint; a raster-rounding miss is
+        # no reason to lose the episode.
+        return straight_path(start_xy, goal_xy)
+
+
+def obs_dict(observation: Observation) -> Dict[str, np.ndarray]:
+    return {"maps": observation.maps, "vector": observation.vector}
+
+
+class InProcessNavEnv(gym.Env):
+    """One world, stepped in-process; same classes, same order of updates as the ROS graph."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: Optional[NavEnvConfig] = None) -> None:
+        self.cfg = config or NavEnvConfig()
+        sim_kwargs = dict(self.cfg.sim)
+        self.sim = Simulation(SimulationConfig(**sim_kwargs))
+        self.costmap_cfg = CostmapConfig(**self.cfg.costmap)
+        self.obs_cfg = ObservationConfig(**self.cfg.observation)
+        self.actions = ActionTable()
+        self.builder = ObservationBuilder(self.obs_cfg)
+        self.task = NavTask(self.cfg.reward, self.cfg.max_steps)
+        self.curriculum: Dict[str, Any] = {}
+        size = self.obs_cfg.size
+        self.observation_space = gym.spaces.Dict(
+            {
+                "maps": gym.spaces.Box(0.0, 1.0, (self.obs_cfg.history, size, size), np.float32),
+                "vector": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Discrete(self.actions.n_actions)
+        self.costmap = LocalCostmap(self.costmap_cfg)
+        self.path = np.zeros((0, 2))
+
+    def set_curriculum(self, params: Dict[str, Any]) -> None:
+        unknown = sorted(set(params) - set(CURRICULUM_KEYS))
+        if unknown:
+            raise ValueError(f"curriculum: unknown scenario key(s) {unknown}")
+        self.curriculum = dict(params)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
+        super().reset(seed=seed)
+        episode_seed = int(self.np_random.integers(0, 2**31 - 1))
+        params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        episode = self.sim.reset(
+            seed=episode_seed,
+            num_static=params.get("num_static_obstacles"),
+            num_moving=params.get("num_moving_obstacles"),
+            min_goal_distance=params.get("min_goal_distance"),
+            max_goal_distance=params.get("max_goal_distance"),
+            arena_size=params.get("arena_size"),
+        )
+        self.costmap = LocalCostmap(self.costmap_cfg)
+        self.builder.reset()
+        grid, origin = self.sim.rasterize(self.cfg.plan_resolution)
+        pose = self.sim.robot_pose()
+        self.path = global_path(
+            grid.astype(np.int8),
+            self.cfg.plan_resolution,
+            origin,
+            pose[:2],
+            episode.goal,
+            self.sim.footprint_radius(),
+        )
+        self.task.start(pose[:2], episode.goal)
+        observation = self._observe(self.sim.last_report)
+        info = {
+            "episode_seed": episode_seed,
+            "world_id": episode.world_id,
+            "start": episode.start,
+            "goal": episode.goal,
+        }
+        return obs_dict(observation), info
+
+    def _update_costmap(self, report) -> None:
+        # The order costmap_node uses for each scan: move the window to the robot, then
+        # mark/clear, then inflate.
+        x, y, _ = self.sim.robot_pose()
+        for reading in self.sim.laser_readings(report):
+            self.costmap.update_origin(x, y)
+            self.costmap.mark_and_clear(
+                ScanInput(
+                    reading.angle_min,
+                    reading.angle_increment,
+                    reading.range_min,
+                    reading.range_max,
+                    reading.ranges,
+                ),
+                reading.laser_pose,
+            )
+            self.costmap.compute_costs()
+
+    def _observe(self, report) -> Observation:
+        self._update_costmap(report)
+        return self.builder.build(
+            self.costmap.occupancy(),
+            self.costmap.resolution,
+            self.costmap.origin,
+            self.sim.robot_pose(),
+            self.path,
+            self.sim.robot_velocity(),
+        )
+
+    def step(self, action):
+        v, w = self.actions.command(int(action))
+        return self.step_velocity(v, w)
+
+    def step_velocity(self, v: float, w: float):
+        """One control period under (v, w): what classical baselines drive with."""
+        self.sim.command(v, w)
+        report = self.sim.step()
+        observation = self._observe(report)
+        pose = self.sim.robot_pose()
+        reward, terminated, truncated, facts = self.task.step(pose[:2], bool(report.collisions))
+        info = dict(
+            facts, pose=pose, goal=self.task.goal, hit=sorted({c.hit for c in report.collisions})
+        )
+        return obs_dict(observation), reward, terminated, truncated, info
+
+    # Classical baselines read the raw sensors and the costmap.
+    def last_scan(self):
+        scans = self.sim.laser_readings(self.sim.last_report)
+        return scans[-1] if scans else None
+
+    def costmap_view(self) -> Tuple[np.ndarray, float, Tuple[float, float]]:
+        return self.costmap.occupancy(), self.costmap.resolution, self.costmap.origin
+
+    def describe(self) -> Dict[str, Any]:
+        return {
+            "sim": dict(self.cfg.sim),
+            "costmap": dict(self.cfg.costmap),
+            "observation": self.obs_cfg.to_dict(),
+            "reward": asdict(self.cfg.reward),
+            "max_steps": self.cfg.max_steps,
+        }
+
+
+class VecNavEnv:
+    """N in-process envs stepped in turn, auto-resetting finished episodes.
+
+    The obs returned for a finished env is the first obs of its next episode; the last obs
+    of the finished one is in `infos[i]["final_obs"]`, its summary in `infos[i]["episode"]`.
+    """
+
+    def __init__(self, envs: List[InProcessNavEnv]) -> None:
+        self.envs = envs
+        self.num_envs = len(envs)
+        self.action_space = envs[0].action_space
+        self.observation_space = envs[0].observation_space
+        self._returns = np.zeros(self.num_envs)
+        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
+
+    def set_curriculum(self, params: Dict[str, Any]) -> None:
+        for env in self.envs:
+            env.set_curriculum(params)
+
+    def reset(self, seed: Optional[int] = None):
+        observations, infos = [], []
+        for i, env in enumerate(self.envs):
+            obs, info = env.reset(seed=None if seed is None else seed + i)
+            observations.append(obs)
+            infos.append(info)
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        return _stack(observations), infos
+
+    def step(self, actions: np.ndarray):
+        observations, rewards, terminated, truncated, infos = [], [], [], [], []
+        for i, (env, action) in enumerate(zip(self.envs, actions)):
+            obs, reward, term, trunc, info = env.step(int(action))
+            self._returns[i] += reward
+            self._lengths[i] += 1
+            if term or trunc:
+                info["final_obs"] = obs
+                info["episode"] = {
+                    "return": float(self._returns[i]),
+                    "length": int(self._lengths[i]),
+                    "success": info["arrived"],
+                    "collision": info["collision"],
+                    "timeout": info["timeout"],
+                }
+                self._returns[i], self._lengths[i] = 0.0, 0
+                obs, reset_info = env.reset()
+                info["reset_info"] = reset_info
+            observations.append(obs)
+            rewards.append(reward)
+            terminated.append(term)
+            truncated.append(trunc)
+            infos.append(info)
+        return (
+            _stack(observations),
+            np.asarray(rewards, dtype=np.float32),
+            np.asarray(terminated),
+            np.asarray(truncated),
+            infos,
+        )
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def _stack(observations: List[Dict[str, np.ndarray]]) -> Dict[str, np.ndarray]:
+    return {key: np.stack([o[key] for o in observations]) for key in observations[0]}
+
+
+def make_vec_env(num_envs: int, seed: int = 0, **env_kwargs) -> VecNavEnv:
+    """`num_envs` in-process worlds; `env_kwargs` are NavEnvConfig fields."""
+    config = NavEnvConfig.from_dict(env_kwargs)
+    envs = [InProcessNavEnv(config) for _ in range(num_envs)]
+    vec = VecNavEnv(envs)
+    return vec
