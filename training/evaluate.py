@@ -1,0 +1,261 @@
+"""`python -m training.evaluate MODEL [--episodes N] [--seed S] ...`: the paper's test protocol.
+
+Test sets (seeded, the same for every method):
+- `static`: 12 static obstacles, goals 2-6 m away (the paper: 10 worlds x 12 obstacles x
+  200 tasks; here every task is its own generated world, seeds S .. S+N-1, so N = 2000
+  matches the paper's count);
+- `moving`: the same with 4 people walking among the obstacles.
+
+Methods: the model (greedy D3QN, any checkpoint), `vfh` and `dwa` (training.baselines).
+Metrics (the paper's four, plus two): E_r (mean episode return), success rate, reach steps
+(mean steps of successful episodes), mean |delta w| per step (rad/s), collision rate,
+timeout rate. `--noise 0,0.1,0.2,0.3` adds the laser-noise sweep (Fig. 6) and a PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from training.baselines import DWAPlanner, VFHPlanner
+from training.envs import InProcessNavEnv, NavEnvConfig
+
+TEST_SETS = {
+    "static": {
+        "num_static_obstacles": 12,
+        "num_moving_obstacles": 0,
+        "min_goal_distance": 2.0,
+        "max_goal_distance": 6.0,
+    },
+    "moving": {
+        "num_static_obstacles": 12,
+        "num_moving_obstacles": 4,
+        "min_goal_distance": 2.0,
+        "max_goal_distance": 6.0,
+    },
+}
+
+
+@dataclass
+class Metrics:
+    method: str
+    test_set: str
+    episodes: int
+    expected_return: float
+    success_rate: float
+    reach_steps: float
+    mean_abs_delta_w: float
+    collision_rate: float
+    timeout_rate: float
+    noise_std: float = 0.0
+
+
+def summarize(
+    method: str, test_set: str, episodes: List[Dict[str, float]], noise_std: float = 0.0
+) -> Metrics:
+    """Pure: per-episode records -> the table row."""
+    if not episodes:
+        raise ValueError("no episodes to summarize")
+    returns = np.array([e["return"] for e in episodes])
+    success = np.array([e["success"] for e in episodes], dtype=bool)
+    steps = np.array([e["steps"] for e in episodes])
+    dw = np.array([e["mean_abs_delta_w"] for e in episodes])
+    return Metrics(
+        method=method,
+        test_set=test_set,
+        episodes=len(episodes),
+        expected_return=float(returns.mean()),
+        success_rate=float(success.mean()),
+        reach_steps=float(steps[success].mean()) if success.any() else float("nan"),
+        mean_abs_delta_w=float(dw.mean()),
+        collision_rate=float(np.mean([e["collision"] for e in episodes])),
+        timeout_rate=float(np.mean([e["timeout"] for e in episodes])),
+        noise_std=noise_std,
+    )
+
+
+def mean_abs_delta_w(ws: List[float]) -> float:
+    """Mean |w_t - w_(t-1)| over an episode's commands, starting from rest."""
+    if not ws:
+        return 0.0
+    return float(np.mean(np.abs(np.diff(np.concatenate([[0.0], ws])))))
+
+
+def run_episodes(
+    env: InProcessNavEnv, act: Callable, seeds: List[int], progress: bool = False
+) -> List[Dict[str, float]]:
+    """`act(env, obs) -> ("action", index) | ("velocity", (v, w))` for each step."""
+    from tqdm import tqdm
+
+    records = []
+    for seed in tqdm(seeds, disable=not progress, leave=False):
+        obs, _ = env.reset(seed=seed)
+        total, ws = 0.0, []
+        while True:
+            kind, value = act(env, obs)
+            if kind == "action":
+                v, w = env.actions.command(int(value))
+                obs, reward, term, trunc, info = env.step(int(value))
+            else:
+                v, w = value
+                obs, reward, term, trunc, info = env.step_velocity(v, w)
+            total += reward
+            ws.append(w)
+            if term or trunc:
+                break
+        records.append(
+            {
+                "return": total,
+                "success": info["arrived"],
+                "steps": len(ws),
+                "collision": info["collision"],
+                "timeout": info["timeout"],
+                "mean_abs_delta_w": mean_abs_delta_w(ws),
+                "seed": seed,
+            }
+        )
+    return records
+
+
+def model_actor(model_path: str, backend: str = "torch") -> Callable:
+    from drl_local_planner.observation import Observation
+    from drl_local_planner.qnetwork import QPolicy
+
+    policy, _, _, _ = QPolicy.from_checkpoint(model_path, backend=backend)
+
+    def act(env, obs):
+        q = policy.q_values(Observation(maps=obs["maps"], vector=obs["vector"]))
+        return "action", int(np.argmax(q))
+
+    return act
+
+
+def baseline_actor(planner) -> Callable:
+    def act(env, obs):
+        return "velocity", planner.act(env)
+
+    return act
+
+
+def make_env(test_set: str, noise_std: float, env_overrides: Optional[Dict] = None):
+    sim = {"generate": True, **TEST_SETS[test_set]}
+    if noise_std > 0:
+        sim["lidar_noise_std"] = noise_std
+    cfg = NavEnvConfig.from_dict({**(env_overrides or {}), "sim": sim})
+    return InProcessNavEnv(cfg)
+
+
+def evaluate(
+    methods: Dict[str, Callable],
+    test_sets: List[str],
+    episodes: int,
+    seed: int,
+    noise_levels: List[float],
+    progress: bool = True,
+) -> List[Metrics]:
+    rows = []
+    seeds = list(range(seed, seed + episodes))
+    for test_set in test_sets:
+        for noise in noise_levels:
+            env = make_env(test_set, noise)
+            for name, act in methods.items():
+                records = run_episodes(env, act, seeds, progress)
+                rows.append(summarize(name, test_set, records, noise))
+                if progress:
+                    print(format_row(rows[-1]), flush=True)
+    return rows
+
+
+HEADER = (
+    f"{'method':<12}{'set':<8}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
+    f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'t/out':>7}"
+)
+
+
+def format_row(m: Metrics) -> str:
+    return (
+        f"{m.method:<12}{m.test_set:<8}{m.noise_std:>6.2f}{m.episodes:>6d}"
+        f"{m.expected_return:>9.1f}{m.success_rate:>9.3f}{m.reach_steps:>7.1f}"
+        f"{m.mean_abs_delta_w:>7.3f}{m.collision_rate:>7.3f}{m.timeout_rate:>7.3f}"
+    )
+
+
+def plot_noise(rows: List[Metrics], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method, test_set in sorted({(r.method, r.test_set) for r in rows}):
+        pts = sorted(
+            (r.noise_std, r.success_rate)
+            for r in rows
+            if r.method == method and r.test_set == test_set
+        )
+        ax.plot(*zip(*pts), marker="o", label=f"{method} ({test_set})")
+    ax.set_xlabel("laser noise std [m]")
+    ax.set_ylabel("reach rate")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Reach rate against laser noise")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m training.evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("model", nargs="?", help="checkpoint to evaluate (omit: baselines only)")
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument(
+        "--seed", type=int, default=100_000, help="first test seed (kept apart from training seeds)"
+    )
+    parser.add_argument("--sets", default="static,moving")
+    parser.add_argument("--baselines", default="vfh,dwa", help="comma list, or 'none'")
+    parser.add_argument("--noise", default="0", help="comma list of laser noise std [m]")
+    parser.add_argument("--backend", default="torch", choices=["torch", "numpy"])
+    parser.add_argument("--json", type=Path, help="write the table as JSON")
+    parser.add_argument("--png", type=Path, help="noise-sweep plot (with several --noise)")
+    args = parser.parse_args(argv)
+    sets = [s for s in args.sets.split(",") if s]
+    unknown = sorted(set(sets) - set(TEST_SETS))
+    if unknown:
+        parser.error(f"unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}")
+    methods: Dict[str, Callable] = {}
+    if args.model:
+        if not Path(args.model).is_file():
+            parser.error(f"model file not found: {args.model}")
+        methods["d3qn"] = model_actor(args.model, args.backend)
+    for name in [b for b in args.baselines.split(",") if b and b != "none"]:
+        if name not in ("vfh", "dwa"):
+            parser.error(f"unknown baseline {name!r} (vfh, dwa)")
+        methods[name] = baseline_actor(VFHPlanner() if name == "vfh" else DWAPlanner())
+    if not methods:
+        parser.error("nothing to evaluate: give a MODEL or baselines")
+    noise = [float(x) for x in args.noise.split(",")]
+    print(HEADER)
+    rows = evaluate(methods, sets, args.episodes, args.seed, noise)
+    print("\n" + HEADER)
+    for row in rows:
+        print(format_row(row))
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+    if args.png:
+        plot_noise(rows, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
