@@ -181,7 +181,7 @@ class SimNode:
         return StepResponse(
             success=True,
             message="",
-            stamp=rm.to_ros_time(report.time),
+            stamp=rm.to_ros_time(self.sim.stamp(report.time)),
             step_count=self.sim.step_count,
             collision=bool(hits),
             hit=hits,
@@ -205,7 +205,7 @@ class SimNode:
 
     def _publish_step_messages(self, report) -> None:
         cfg = self.config
-        stamp = rm.to_ros_time(report.time)
+        stamp = rm.to_ros_time(self.sim.stamp(report.time))
         if cfg.publish_clock:
             self.clock_pub.publish(Clock(clock=stamp))
         pose, twist = self.sim.robot_pose(), self.sim.robot_velocity()
@@ -218,7 +218,10 @@ class SimNode:
         for reading in self.sim.laser_readings(report):
             self.scan_pub.publish(
                 rm.laser_scan(
-                    reading, rm.to_ros_time(reading.stamp), reading.frame, self.sim.scan_period
+                    reading,
+                    rm.to_ros_time(self.sim.stamp(reading.stamp)),
+                    reading.frame,
+                    self.sim.scan_period,
                 )
             )
         if report.collisions:

@@ -119,6 +119,7 @@ class Simulation:
                 for entry in self._world_spec.robots
             ]
         self._seeds = np.random.default_rng(config.seed)
+        self._time_offset = 0.0
         self.world: World
         self.episode: Episode
         self.step_count = 0
@@ -174,6 +175,11 @@ class Simulation:
             else:
                 robot.set_pose(*start)
             world_id = f"{os.path.basename(self._world_spec.source)}#seed={seed}"
+        if hasattr(self, "world"):
+            # Published time never runs backwards across episodes (a new world starts at 0):
+            # the next episode begins one control period after the last one ended, so tf
+            # buffers, rospy timers and costmaps downstream see an ordinary clock.
+            self._time_offset = self.time + self.config.control_period
         self.world = world
         self.robot = world.robots[cfg.robot_name]
         self.drive = self.robot.get_plugin(DiffDrive)
@@ -208,7 +214,12 @@ class Simulation:
 
     @property
     def time(self) -> float:
-        return self.world.time
+        """Published sim time: monotonic over the whole run (see `stamp`)."""
+        return self.stamp(self.world.time)
+
+    def stamp(self, world_time: float) -> float:
+        """A time of the current world (World.time, readings) as published sim time."""
+        return self._time_offset + world_time
 
     @property
     def control_period(self) -> float:

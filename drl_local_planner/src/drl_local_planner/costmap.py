@@ -53,6 +53,9 @@ __all__ = [
     "occupancy_to_cost",
 ]
 
+# Metres a hit point is moved along its beam before it is binned (see mark_and_clear).
+_EDGE_NUDGE = 1e-6
+
 FREE_SPACE = 0
 INSCRIBED = 253
 LETHAL = 254
@@ -497,7 +500,10 @@ class LocalCostmap:
             hit = finite & (ranges >= scan.range_min) & (ranges <= scan.range_max)
             no_return = np.isposinf(ranges) | (finite & (ranges > scan.range_max))
         free_len = min(scan.range_max, cfg.raytrace_range)
-        clear_len = np.where(hit, np.minimum(ranges, cfg.raytrace_range), free_len)
+        # Hits on a surface that lies exactly on a cell edge (walls on the lattice are common)
+        # would fall on either side by float noise; clearing stops just short of the hit and
+        # marking takes the cell just beyond it, so such hits always land the same way.
+        clear_len = np.where(hit, np.minimum(ranges - _EDGE_NUDGE, cfg.raytrace_range), free_len)
         clearing = hit | no_return
 
         ox, oy = self.origin
@@ -508,8 +514,9 @@ class LocalCostmap:
 
         mark = hit & (ranges < cfg.obstacle_range)
         if mark.any():
-            hx = np.floor(fx0 + ranges[mark] * cos_a[mark] / res).astype(np.int64)
-            hy = np.floor(fy0 + ranges[mark] * sin_a[mark] / res).astype(np.int64)
+            reach = ranges[mark] + _EDGE_NUDGE
+            hx = np.floor(fx0 + reach * cos_a[mark] / res).astype(np.int64)
+            hy = np.floor(fy0 + reach * sin_a[mark] / res).astype(np.int64)
             inside = (hx >= 0) & (hx < self.width) & (hy >= 0) & (hy < self.height)
             hx, hy = hx[inside], hy[inside]
             self._obstacles[hy, hx] = LETHAL

@@ -53,6 +53,7 @@ from geometry_msgs.msg import Point32, PolygonStamped, TransformStamped
 from map_msgs.msg import OccupancyGridUpdate
 from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import LaserScan
+from std_srvs.srv import Empty, EmptyResponse
 
 from drl_local_planner.costmap import (
     CostmapConfig,
@@ -244,6 +245,8 @@ class CostmapNode:
             )
             for sensor in self._sensors
         ]
+        # move_base's clear_costmaps: forget every obstacle (e.g. after a teleport/reset).
+        self._clear_srv = rospy.Service("~clear_costmaps", Empty, self._on_clear)
         self._timer = None
         if params.publish_frequency > 0.0:
             self._timer = rospy.Timer(
@@ -251,6 +254,12 @@ class CostmapNode:
             )
 
     # --- callbacks ---------------------------------------------------------------------------
+
+    def _on_clear(self, _request) -> EmptyResponse:
+        with self._lock:
+            self._restart()
+        rospy.loginfo("costmap_node: costmap cleared on request")
+        return EmptyResponse()
 
     def _on_scan(self, msg: LaserScan, sensor: _Sensor) -> None:
         try:
@@ -306,7 +315,10 @@ class CostmapNode:
                 self._publish(stamp)
 
     def _restart(self) -> None:
-        self.costmap.reset()
+        # A fresh window, not just cleared cells: costmap_2d's origin shifts truncate toward
+        # zero, so the window's cell lattice depends on where it came from; starting anew
+        # makes a restarted costmap identical to a new one (the in-process training env's).
+        self.costmap = LocalCostmap(self.costmap.config)
         for sensor in self._sensors:
             sensor.scan, sensor.stamp = None, None
         self._first_stamp = None

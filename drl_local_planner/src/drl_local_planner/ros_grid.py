@@ -125,6 +125,9 @@ def grid_from_msg(msg: OccupancyGrid, known_frames: Optional[AbstractSet[str]] =
     resolution = float(info.resolution)
     if not math.isfinite(resolution) or resolution <= 0.0:
         raise GridError(f"grid: resolution must be finite and > 0, got {resolution!r}")
+    # The message carries resolution as float32 (0.05 arrives as 0.0500000007...): take the
+    # shortest decimal with that float32 value, which is what the publisher configured.
+    resolution = float(str(np.float32(resolution)))
     position = info.origin.position
     ox, oy, oz = float(position.x), float(position.y), float(position.z)
     if not (math.isfinite(ox) and math.isfinite(oy) and math.isfinite(oz)):

@@ -1,0 +1,63 @@
+"""The ROS bridge env against the in-process env: same seed and actions -> same episode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from training.envs import InProcessNavEnv, NavEnvConfig
+
+pytestmark = pytest.mark.ros
+
+CONFIG = NavEnvConfig(
+    sim={
+        "generate": True,
+        "num_static_obstacles": 8,
+        "num_moving_obstacles": 2,
+        "min_goal_distance": 2.0,
+        "max_goal_distance": 5.0,
+    }
+)
+
+
+@pytest.fixture
+def bridge(ros_nodes, rospy_client, tmp_path):
+    from training.ros_env import RosBridgeNavEnv
+
+    env = RosBridgeNavEnv(ros_nodes.namespace, CONFIG, start_world=True, log_dir=tmp_path)
+    try:
+        yield env
+    finally:
+        env.close()
+
+
+def test_bridge_and_in_process_give_identical_episodes(bridge):
+    local = InProcessNavEnv(CONFIG)
+    for seed in (7, 8):
+        obs_a, info_a = bridge.reset(seed=seed)
+        obs_b, info_b = local.reset(seed=seed)
+        assert info_a["world_id"] == info_b["world_id"]
+        np.testing.assert_array_equal(obs_a["maps"], obs_b["maps"])
+        np.testing.assert_allclose(obs_a["vector"], obs_b["vector"], rtol=0, atol=1e-6)
+        rng = np.random.default_rng(seed)
+        steps = 0
+        while True:
+            # Mostly forward, so episodes end by arrival or collision as well as by time.
+            action = int(rng.choice([17, 24, 10, 3, 26, 20]))
+            a = bridge.step(action)
+            b = local.step(action)
+            steps += 1
+            np.testing.assert_array_equal(a[0]["maps"], b[0]["maps"], err_msg=f"step {steps}")
+            # The yaw crosses ROS as a quaternion: the float32 goal vector may differ by an ulp.
+            np.testing.assert_allclose(a[0]["vector"], b[0]["vector"], rtol=0, atol=1e-6)
+            assert a[1] == pytest.approx(b[1], abs=1e-6)
+            assert a[2:4] == b[2:4]
+            assert a[4]["collision"] == b[4]["collision"]
+            if a[2] or a[3]:
+                break
+        assert steps >= 1
+
+
+def test_bridge_passes_check_env(bridge):
+    check_env(bridge, skip_render_check=True)

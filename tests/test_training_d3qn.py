@@ -1,0 +1,160 @@
+"""D3QN pieces against numbers computed by hand; config loading; the update step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from training.d3qn import (
+    D3QNAgent,
+    D3QNConfig,
+    D3QNConfigError,
+    beta_at,
+    double_dqn_target,
+    epsilon_at,
+    max_target,
+)
+from training.replay import Batch
+
+torch.set_num_threads(1)
+
+
+def test_double_and_max_targets_differ_by_hand():
+    rewards = torch.tensor([1.0, 0.0])
+    terminated = torch.tensor([False, False])
+    # online prefers action 0 in row 0 (target says it is worth 2), the target's max is 5
+    next_online = torch.tensor([[3.0, 1.0, 0.0], [0.0, 0.0, 9.0]])
+    next_target = torch.tensor([[2.0, 5.0, 1.0], [4.0, 1.0, -1.0]])
+    double = double_dqn_target(rewards, terminated, next_online, next_target, 0.5)
+    plain = max_target(rewards, terminated, next_target, 0.5)
+    # double: 1 + 0.5 * 2 = 2; 0 + 0.5 * (-1) = -0.5. max: 1 + 0.5 * 5 = 3.5; 0 + 0.5 * 4 = 2
+    torch.testing.assert_close(double, torch.tensor([2.0, -0.5]))
+    torch.testing.assert_close(plain, torch.tensor([3.5, 2.0]))
+
+
+def test_termination_masks_the_bootstrap_truncation_does_not():
+    # a truncated transition is passed with terminated=False: it bootstraps
+    rewards = torch.tensor([-5.0, -5.0])
+    terminated = torch.tensor([True, False])  # row 1 is the truncated one
+    q = torch.tensor([[10.0, 20.0], [10.0, 20.0]])
+    torch.testing.assert_close(
+        double_dqn_target(rewards, terminated, q, q, 0.99), torch.tensor([-5.0, -5.0 + 19.8])
+    )
+    torch.testing.assert_close(max_target(rewards, terminated, q, 0.99), torch.tensor([-5.0, 14.8]))
+
+
+def test_epsilon_and_beta_schedules():
+    cfg = D3QNConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=100)
+    assert epsilon_at(0, cfg) == 1.0
+    assert epsilon_at(50, cfg) == pytest.approx(0.55)
+    assert epsilon_at(100, cfg) == pytest.approx(0.1)
+    assert epsilon_at(10_000, cfg) == pytest.approx(0.1)
+    assert beta_at(0, cfg, 200) == pytest.approx(0.4)
+    assert beta_at(100, cfg, 200) == pytest.approx(0.7)
+    assert beta_at(500, cfg, 200) == 1.0
+    assert beta_at(50, D3QNConfig(per_beta_steps=100), 10**9) == pytest.approx(0.7)
+
+
+def test_config_from_yaml_rejects_unknown_keys_and_bad_values(tmp_path):
+    path = tmp_path / "d3qn.yaml"
+    path.write_text(yaml.safe_dump({"lr": 1e-3, "batch_size": 32}))
+    cfg = D3QNConfig.from_dict(yaml.safe_load(path.read_text()))
+    assert cfg.lr == 1e-3 and cfg.batch_size == 32 and cfg.gamma == 0.99
+    with pytest.raises(D3QNConfigError, match=r"unknown d3qn key.*batchsize"):
+        D3QNConfig.from_dict({"batchsize": 3})
+    with pytest.raises(D3QNConfigError, match="gamma"):
+        D3QNConfig(gamma=1.5)
+    with pytest.raises(D3QNConfigError, match="batch_size"):
+        D3QNConfig(batch_size=0)
+    with pytest.raises(D3QNConfigError, match="double"):
+        D3QNConfig(double="yes")
+
+
+class TinyQ(torch.nn.Module):
+    """Stand-in for DuelingQNetwork with the same forward signature."""
+
+    def __init__(self, n_actions: int = 3) -> None:
+        super().__init__()
+        self.fc = torch.nn.Linear(4, n_actions)
+
+    def forward(self, maps: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        return self.fc(vector) + 0.0 * maps.mean()
+
+
+def fake_batch(n: int = 4, seed: int = 0) -> Batch:
+    rng = np.random.default_rng(seed)
+    return Batch(
+        maps=rng.random((n, 3, 6, 6), dtype=np.float32),
+        vector=rng.random((n, 4), dtype=np.float32),
+        actions=rng.integers(0, 3, n),
+        rewards=rng.random(n, dtype=np.float32),
+        next_maps=rng.random((n, 3, 6, 6), dtype=np.float32),
+        next_vector=rng.random((n, 4), dtype=np.float32),
+        terminated=np.array([True, False] * (n // 2)),
+        truncated=np.zeros(n, bool),
+        weights=np.ones(n, np.float32),
+        indices=np.arange(n),
+    )
+
+
+def test_update_loss_is_the_weighted_huber_of_the_td_error():
+    torch.manual_seed(0)
+    cfg = D3QNConfig(lr=1e-3, gamma=0.9, grad_clip=0.0)
+    agent = D3QNAgent(cfg, TinyQ)
+    batch = fake_batch()._replace(weights=np.array([1.0, 0.5, 0.25, 0.0], np.float32))
+    with torch.no_grad():
+        q_all = agent.online(torch.as_tensor(batch.maps), torch.as_tensor(batch.vector)).numpy()
+        nq_on = agent.online(torch.as_tensor(batch.next_maps), torch.as_tensor(batch.next_vector))
+        nq_t = agent.target(torch.as_tensor(batch.next_maps), torch.as_tensor(batch.next_vector))
+    q = q_all[np.arange(4), batch.actions]
+    best = nq_on.numpy().argmax(1)
+    target = batch.rewards + 0.9 * (~batch.terminated) * nq_t.numpy()[np.arange(4), best]
+    td = target - q
+    huber = np.where(np.abs(td) < 1, 0.5 * td**2, np.abs(td) - 0.5)
+    out = agent.update(batch)
+    assert out["loss"] == pytest.approx(float(np.mean(batch.weights * huber)), rel=1e-5)
+    np.testing.assert_allclose(out["td_errors"], td, rtol=1e-5)
+    assert out["mean_q"] == pytest.approx(float(q.mean()), rel=1e-5)
+    assert out["td_abs_mean"] == pytest.approx(float(np.abs(td).mean()), rel=1e-5)
+
+
+def test_target_sync_schedule():
+    torch.manual_seed(0)
+    agent = D3QNAgent(D3QNConfig(target_sync_every=3, lr=0.1), TinyQ)
+    synced = []
+    for k in range(1, 8):
+        agent.update(fake_batch(seed=k))
+        synced.append(agent.maybe_sync_target())
+        same = all(
+            torch.equal(a, b)
+            for a, b in zip(agent.online.state_dict().values(), agent.target.state_dict().values())
+        )
+        assert same == synced[-1]
+    assert synced == [False, False, True, False, False, True, False]
+
+
+def test_act_is_greedy_at_zero_epsilon_and_uniform_at_one():
+    torch.manual_seed(0)
+    agent = D3QNAgent(D3QNConfig(), TinyQ)
+    obs = {"maps": np.zeros((200, 3, 6, 6), np.float32), "vector": np.ones((200, 4), np.float32)}
+    greedy = agent.act(obs, 0.0, np.random.default_rng(0))
+    assert np.all(greedy == agent.q_values(obs["maps"], obs["vector"]).argmax(1))
+    counts = np.bincount(agent.act(obs, 1.0, np.random.default_rng(0)), minlength=3)
+    assert np.all(counts > 40)
+
+
+def test_real_network_update_runs():
+    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
+
+    torch.manual_seed(0)
+    agent = D3QNAgent(D3QNConfig(), lambda: DuelingQNetwork(ArchitectureConfig()))
+    rng = np.random.default_rng(0)
+    batch = fake_batch(2)._replace(
+        maps=rng.random((2, 3, 60, 60), dtype=np.float32),
+        next_maps=rng.random((2, 3, 60, 60), dtype=np.float32),
+        actions=np.array([0, 27]),
+    )
+    out = agent.update(batch)
+    assert np.isfinite(out["loss"]) and out["td_errors"].shape == (2,)

@@ -1,0 +1,261 @@
+"""Trainer on a fake vectorised env: learning, determinism, kill and resume, files, CLI."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from training.__main__ import main
+from training.trainer import TrainConfig, TrainConfigError, train
+
+torch.set_num_threads(1)
+
+
+class FakeVecEnv:
+    """Auto-resetting "pick the side" task behind the VecNavEnv contract.
+
+    Each episode hides a sign s = +-1 in vector[0]; action 0 (s > 0) or 1 (s < 0) ends the
+    episode with +1 (success); any other action costs 0.1; after ``limit`` steps: truncated.
+    """
+
+    def __init__(self, num_envs, seed, size=8, n_actions=4, limit=5, fail_at_call=None):
+        self.num_envs, self.size, self.limit = num_envs, size, limit
+        self.n_actions = n_actions
+        self.observation_space = gym.spaces.Dict(
+            {
+                "maps": gym.spaces.Box(0.0, 1.0, (3, size, size), np.float32),
+                "vector": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+            }
+        )
+        self.fail_at_call = fail_at_call
+        self.calls = 0
+        self.curricula = []
+        self.rngs = [np.random.default_rng(seed + i) for i in range(num_envs)]
+        self.sign = np.ones(num_envs)
+        self.t = np.zeros(num_envs, dtype=np.int64)
+        self.ret = np.zeros(num_envs)
+        self.hist = [None] * num_envs
+
+    def set_curriculum(self, params):
+        self.curricula.append(dict(params))
+
+    def _frame(self, i):
+        return np.full((self.size, self.size), self.t[i] / 10.0, np.float32)
+
+    def _reset_one(self, i):
+        self.sign[i] = 1.0 if self.rngs[i].random() < 0.5 else -1.0
+        self.t[i], self.ret[i] = 0, 0.0
+        self.hist[i] = [self._frame(i)] * 3
+        return self._obs(i)
+
+    def _obs(self, i):
+        vec = np.array([self.sign[i], self.t[i] / 10.0, 0.0, 0.0], np.float32)
+        return {"maps": np.stack(self.hist[i]), "vector": vec}
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.rngs = [np.random.default_rng(seed + i) for i in range(self.num_envs)]
+        obs = [self._reset_one(i) for i in range(self.num_envs)]
+        return {k: np.stack([o[k] for o in obs]) for k in obs[0]}, [{} for _ in obs]
+
+    def step(self, actions):
+        self.calls += 1
+        if self.fail_at_call is not None and self.calls >= self.fail_at_call:
+            raise KeyboardInterrupt("killed")
+        obs, rew, term, trunc, infos = [], [], [], [], []
+        for i, a in enumerate(actions):
+            right = (a == 0) == (self.sign[i] > 0) and a in (0, 1)
+            r = 1.0 if right else -0.1
+            self.t[i] += 1
+            self.ret[i] += r
+            self.hist[i] = [*self.hist[i][1:], self._frame(i)]
+            te, tr = bool(right), bool(not right and self.t[i] >= self.limit)
+            info = {}
+            o = self._obs(i)
+            if te or tr:
+                info["final_obs"] = o
+                info["episode"] = {"return": self.ret[i], "length": int(self.t[i]),
+                                   "success": te, "collision": False, "timeout": tr}  # fmt: skip
+                o = self._reset_one(i)
+            obs.append(o)
+            rew.append(r)
+            term.append(te)
+            trunc.append(tr)
+            infos.append(info)
+        stacked = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+        return stacked, np.asarray(rew, np.float32), np.asarray(term), np.asarray(trunc), infos
+
+    def state_dict(self):
+        return {
+            "rngs": [r.bit_generator.state for r in self.rngs],
+            "sign": self.sign.copy(),
+            "t": self.t.copy(),
+            "ret": self.ret.copy(),
+            "hist": [list(h) for h in self.hist],
+        }
+
+    def load_state_dict(self, state):
+        for r, s in zip(self.rngs, state["rngs"]):
+            r.bit_generator.state = s
+        self.sign, self.t, self.ret = state["sign"].copy(), state["t"].copy(), state["ret"].copy()
+        self.hist = [list(h) for h in state["hist"]]
+
+
+class TinyQ(torch.nn.Module):
+    def __init__(self, n_actions=4):
+        super().__init__()
+        self.body = torch.nn.Sequential(
+            torch.nn.Linear(4 + 3, 32), torch.nn.ReLU(), torch.nn.Linear(32, n_actions)
+        )
+
+    def forward(self, maps, vector):
+        return self.body(torch.cat([vector, maps.mean(dim=(2, 3))], dim=1))
+
+
+def small_config(run_dir, **over):
+    d3qn = {
+        "lr": 3e-3,
+        "batch_size": 32,
+        "replay_capacity": 2000,
+        "learning_starts": 100,
+        "train_every": 2,
+        "target_sync_every": 50,
+        "epsilon_decay_steps": 800,
+        "num_threads": 1,
+    }
+    d3qn.update(over.pop("d3qn", {}))
+    data = {
+        "run_dir": str(run_dir),
+        "total_steps": 600,
+        "num_envs": 4,
+        "seed": 3,
+        "d3qn": d3qn,
+        "curriculum": {
+            "threshold": 0.5,
+            "window": 10,
+            "min_episodes": 10,
+            "stages": [{"num_static_obstacles": 1}, {"num_static_obstacles": 2}],
+        },
+        "checkpoint_every": 200,
+        "log_every": 100,
+    }
+    data.update(over)
+    return TrainConfig.from_dict(data)
+
+
+def fake_factory(**kw):
+    return lambda num_envs, seed, **env_kwargs: FakeVecEnv(num_envs, seed, **kw)
+
+
+def params(agent):
+    return {k: v.clone() for k, v in agent.online.state_dict().items()}
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_learns_the_right_action_and_advances_the_curriculum(tmp_path):
+    cfg = small_config(tmp_path / "run", total_steps=2400)
+    envs = []
+
+    def factory(num_envs, seed, **kw):
+        envs.append(FakeVecEnv(num_envs, seed))
+        return envs[-1]
+
+    result = train(cfg, env_factory=factory, network_factory=TinyQ, progress=False)
+    obs = {
+        "maps": np.zeros((2, 3, 8, 8), np.float32),
+        "vector": np.array([[1, 0, 0, 0], [-1, 0, 0, 0]], np.float32),
+    }
+    q = result.agent.q_values(obs["maps"], obs["vector"])
+    assert list(q.argmax(1)) == [0, 1]
+    assert q[0, 0] == pytest.approx(1.0, abs=0.3)  # the arrival reward, no bootstrap
+    assert float(result.rows[-1]["success_rate"]) > 0.8
+    assert result.stage == 1 and envs[0].curricula[-1] == {"num_static_obstacles": 2}
+    rows = read_csv(tmp_path / "run" / "progress.csv")
+    assert [int(r["step"]) for r in rows] == list(range(100, 2401, 100))
+    assert os.path.exists(tmp_path / "run" / "model_final_fp16.pt")
+    assert any(n.startswith("events") for n in os.listdir(tmp_path / "run" / "tb"))
+
+
+def test_two_runs_with_the_same_seed_are_identical(tmp_path):
+    a = train(small_config(tmp_path / "a", total_steps=300), env_factory=fake_factory(),
+              network_factory=TinyQ, progress=False)  # fmt: skip
+    b = train(small_config(tmp_path / "b", total_steps=300), env_factory=fake_factory(),
+              network_factory=TinyQ, progress=False)  # fmt: skip
+    assert a.losses and a.losses == b.losses
+    for k, v in params(a.agent).items():
+        assert torch.equal(v, params(b.agent)[k])
+    c = train(small_config(tmp_path / "c", total_steps=300, seed=4), env_factory=fake_factory(),
+              network_factory=TinyQ, progress=False)  # fmt: skip
+    assert c.losses != a.losses
+
+
+def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
+    whole = train(small_config(tmp_path / "whole"), env_factory=fake_factory(),
+                  network_factory=TinyQ, progress=False)  # fmt: skip
+    cfg = small_config(tmp_path / "killed")
+    with pytest.raises(KeyboardInterrupt):  # dies at step 4 * 80 = 320, after the 200 checkpoint
+        train(cfg, env_factory=fake_factory(fail_at_call=80), network_factory=TinyQ,
+              progress=False)  # fmt: skip
+    assert (tmp_path / "killed" / "checkpoints" / "latest").read_text() == "step_0000000200"
+    with pytest.raises(TrainConfigError, match="already holds a run"):
+        train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    resumed = train(cfg, resume=True, env_factory=fake_factory(), network_factory=TinyQ,
+                    progress=False)  # fmt: skip
+    assert resumed.step == whole.step == 600
+    assert resumed.losses == whole.losses[-len(resumed.losses) :]
+    for k, v in params(whole.agent).items():
+        assert torch.equal(v, params(resumed.agent)[k])
+    keys = ("step", "episodes", "success_rate", "loss", "mean_q", "stage", "epsilon")
+    rows_w = [{k: r[k] for k in keys} for r in read_csv(tmp_path / "whole" / "progress.csv")]
+    rows_r = [{k: r[k] for k in keys} for r in read_csv(tmp_path / "killed" / "progress.csv")]
+    assert rows_r == rows_w
+    # a changed hyper-parameter cannot be resumed into
+    changed = small_config(tmp_path / "killed", d3qn={"lr": 1e-2})
+    with pytest.raises(TrainConfigError, match=r"config differs.*d3qn"):
+        train(changed, resume=True, env_factory=fake_factory(), network_factory=TinyQ,
+              progress=False)  # fmt: skip
+
+
+def test_real_network_checkpoints_load_with_the_planner(tmp_path):
+    from drl_local_planner.qnetwork import load_checkpoint
+
+    cfg = small_config(
+        tmp_path / "real",
+        total_steps=48,
+        checkpoint_every=24,
+        num_envs=2,
+        d3qn={"batch_size": 4, "learning_starts": 16, "train_every": 8},
+    )
+    result = train(cfg, env_factory=fake_factory(size=60, n_actions=28), progress=False)
+    assert result.updates == 4
+    ckpt = tmp_path / "real" / "checkpoints" / "step_0000000048"
+    _, _, actions, meta = load_checkpoint(ckpt / "model.pt")
+    assert len(actions) == 28 and meta["step"] == 48
+    assert sorted(os.listdir(tmp_path / "real" / "checkpoints")) == [
+        "latest", "step_0000000024", "step_0000000048"
+    ]  # fmt: skip
+    payload = torch.load(tmp_path / "real" / "model_final_fp16.pt", weights_only=False)
+    assert payload["dtype"] == "float16"
+    load_checkpoint(tmp_path / "real" / "model_final_fp16.pt")
+
+
+def test_config_errors_name_the_key(tmp_path, capsys):
+    with pytest.raises(TrainConfigError, match=r"unknown training config key.*totl_steps"):
+        TrainConfig.from_dict({"totl_steps": 3})
+    path = tmp_path / "bad.yaml"
+    path.write_text("run_dir: x\nd3qn:\n  gama: 0.9\n")
+    assert main(["train", str(path)]) == 2
+    assert "unknown d3qn key(s): gama" in capsys.readouterr().err
+    for name in ("paper", "cpu", "no_curriculum"):
+        cfg = TrainConfig.from_yaml(os.path.join("training", "configs", f"{name}.yaml"))
+        assert cfg.d3qn.batch_size == (1024 if name == "paper" else 128)
+        assert len(cfg.curriculum.stages) == (1 if name == "no_curriculum" else 5)

@@ -1,0 +1,58 @@
+"""Command line: ``python -m training train CONFIG [--resume] [--total-steps N]``.
+
+Subcommands are argparse subparsers; add one with a ``_add_<name>(subparsers)`` function
+that sets ``func`` and list it in ``_COMMANDS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable, List, Optional
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from training.trainer import TrainConfig, train
+
+    cfg = TrainConfig.from_yaml(args.config)
+    if args.run_dir is not None:
+        cfg.run_dir = args.run_dir
+    result = train(cfg, resume=args.resume, total_steps=args.total_steps)
+    print(
+        f"done: {result.step} steps, {result.updates} updates, {result.episodes} episodes, "
+        f"stage {result.stage}; run folder {cfg.run_dir}"
+    )
+    return 0
+
+
+def _add_train(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train the D3QN planner (training/configs/*.yaml)")
+    p.add_argument("config", help="training config YAML (TrainConfig)")
+    p.add_argument("--resume", action="store_true", help="go on from the run's last checkpoint")
+    p.add_argument("--total-steps", type=int, default=None, help="override total_steps")
+    p.add_argument("--run-dir", default=None, help="override run_dir")
+    p.set_defaults(func=_run_train)
+
+
+_COMMANDS: List[Callable[[argparse._SubParsersAction], None]] = [_add_train]
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training", description=__doc__)
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    for add in _COMMANDS:
+        add(subparsers)
+    args = parser.parse_args(argv)
+    from training.curriculum import CurriculumError
+    from training.d3qn import D3QNConfigError
+    from training.trainer import TrainConfigError
+
+    try:
+        return int(args.func(args))
+    except (TrainConfigError, D3QNConfigError, CurriculumError) as exc:  # one line, no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

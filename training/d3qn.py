@@ -1,0 +1,292 @@
+"""Dueling double DQN with prioritized replay (D3QN): config, targets, agent, update.
+
+Read top to bottom: :class:`D3QNConfig` (Table 1 of Chen et al. where the paper says),
+the pure pieces (:func:`double_dqn_target`, :func:`max_target`, :func:`epsilon_at`,
+:func:`beta_at`), then :class:`D3QNAgent` (act, update, target sync, state). The dueling
+aggregation lives in the network (``drl_local_planner.qnetwork.dueling_aggregate``), the
+replay in :mod:`training.replay`, the loop in :mod:`training.trainer`.
+
+Termination vs truncation (Gymnasium): ``terminated`` (arrival, collision) ends the return,
+so the target is ``r``; ``truncated`` (step limit) does not: the target is still
+``r + gamma * Q(s', .)`` since the robot could have gone on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable, Dict, Mapping, Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+from training.replay import Batch
+
+__all__ = [
+    "D3QNAgent",
+    "D3QNConfig",
+    "D3QNConfigError",
+    "beta_at",
+    "double_dqn_target",
+    "epsilon_at",
+    "max_target",
+]
+
+
+class D3QNConfigError(ValueError):
+    """A D3QN config key is unknown or its value is invalid."""
+
+
+@dataclass
+class D3QNConfig:
+    """Hyper-parameters of the learner; the ``d3qn:`` block of a training config."""
+
+    lr: float = 5e-4
+    """Adam learning rate (paper Table 1)."""
+    gamma: float = 0.99
+    """Discount (paper Table 1)."""
+    batch_size: int = 1024
+    """Minibatch (paper Table 1; 128 trains faster per second on a CPU)."""
+    replay_capacity: int = 200_000
+    """Transitions kept (paper Table 1)."""
+    learning_starts: int = 10_000
+    """Env transitions collected before the first update."""
+    train_every: int = 4
+    """Env transitions per gradient update."""
+    target_sync_every: int = 1000
+    """Gradient updates between copies of the online net into the target net."""
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.1
+    """Exploration 1 -> 0.1 (paper Table 1), linear."""
+    epsilon_decay_steps: int = 500_000
+    """Env transitions over which epsilon falls from start to end."""
+    per_alpha: float = 0.6
+    """Priority exponent (Schaul et al.: 0.6 for proportional PER)."""
+    per_beta_start: float = 0.4
+    """IS exponent at step 0, annealed linearly to 1."""
+    per_beta_steps: Optional[int] = None
+    """Env transitions over which beta reaches 1 (None: the run's total_steps)."""
+    per_eps: float = 1e-6
+    """Added to |td| so no transition gets priority 0."""
+    grad_clip: float = 10.0
+    """Max global gradient norm (0 turns clipping off)."""
+    double: bool = True
+    """Double DQN target (False: plain max target, for ablations)."""
+    huber_delta: float = 1.0
+    """Huber loss threshold (smooth L1)."""
+    num_threads: int = 2
+    """torch.set_num_threads for training (process-wide)."""
+
+    def __post_init__(self) -> None:
+        positive_int = ("batch_size", "replay_capacity", "train_every", "target_sync_every")
+        for name in (*positive_int, "epsilon_decay_steps", "num_threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise D3QNConfigError(f"d3qn {name} must be a positive integer, got {value!r}")
+        if isinstance(self.learning_starts, bool) or not isinstance(self.learning_starts, int):
+            raise D3QNConfigError(
+                f"d3qn learning_starts must be an integer, got {self.learning_starts!r}"
+            )
+        if self.learning_starts < 0:
+            raise D3QNConfigError(f"d3qn learning_starts must be >= 0, got {self.learning_starts}")
+        if self.per_beta_steps is not None and (
+            not isinstance(self.per_beta_steps, int) or self.per_beta_steps < 1
+        ):
+            raise D3QNConfigError(
+                f"d3qn per_beta_steps must be None or >= 1, got {self.per_beta_steps!r}"
+            )
+        if not isinstance(self.double, bool):
+            raise D3QNConfigError(f"d3qn double must be true or false, got {self.double!r}")
+        ranges = {
+            "lr": (0.0, math.inf, False),
+            "gamma": (0.0, 1.0, True),
+            "epsilon_start": (0.0, 1.0, True),
+            "epsilon_end": (0.0, 1.0, True),
+            "per_alpha": (0.0, math.inf, True),
+            "per_beta_start": (0.0, 1.0, True),
+            "per_eps": (0.0, math.inf, False),
+            "grad_clip": (0.0, math.inf, True),
+            "huber_delta": (0.0, math.inf, False),
+        }
+        for name, (lo, hi, closed) in ranges.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise D3QNConfigError(f"d3qn {name} must be a number, got {value!r}")
+            value = float(value)
+            ok = math.isfinite(value) and (lo <= value if closed else lo < value) and value <= hi
+            if not ok:
+                raise D3QNConfigError(f"d3qn {name}={value} is outside its range ({lo}, {hi})")
+            setattr(self, name, value)
+
+    @classmethod
+    def from_dict(cls, data: Optional[Mapping[str, Any]]) -> D3QNConfig:
+        data = dict(data or {})
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise D3QNConfigError(f"unknown d3qn key(s): {', '.join(unknown)}")
+        return cls(**data)
+
+    def to_dict(self) -> Dict[str, Any]:
+        return asdict(self)
+
+
+# --------------------------------------------------------------------------- pure pieces
+
+
+def double_dqn_target(
+    rewards: torch.Tensor,
+    terminated: torch.Tensor,
+    next_q_online: torch.Tensor,
+    next_q_target: torch.Tensor,
+    gamma: float,
+) -> torch.Tensor:
+    """``r + gamma * (1 - terminated) * Q_target(s', argmax_a Q_online(s', a))`` (van Hasselt).
+
+    Shapes (B,), (B,) bool, (B, n), (B, n). Truncated transitions are *not* masked.
+    """
+    best = next_q_online.argmax(dim=1, keepdim=True)
+    next_value = next_q_target.gather(1, best).squeeze(1)
+    return rewards + gamma * (~terminated).to(rewards.dtype) * next_value
+
+
+def max_target(
+    rewards: torch.Tensor,
+    terminated: torch.Tensor,
+    next_q_target: torch.Tensor,
+    gamma: float,
+) -> torch.Tensor:
+    """Plain DQN: ``r + gamma * (1 - terminated) * max_a Q_target(s', a)``."""
+    next_value = next_q_target.max(dim=1).values
+    return rewards + gamma * (~terminated).to(rewards.dtype) * next_value
+
+
+def epsilon_at(step: int, cfg: D3QNConfig) -> float:
+    """Linear from epsilon_start at step 0 to epsilon_end at epsilon_decay_steps, then flat."""
+    frac = min(max(step, 0) / cfg.epsilon_decay_steps, 1.0)
+    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+def beta_at(step: int, cfg: D3QNConfig, total_steps: int) -> float:
+    """IS exponent: linear from per_beta_start to 1 over per_beta_steps (or total_steps)."""
+    horizon = cfg.per_beta_steps or max(int(total_steps), 1)
+    frac = min(max(step, 0) / horizon, 1.0)
+    return cfg.per_beta_start + frac * (1.0 - cfg.per_beta_start)
+
+
+def default_network() -> nn.Module:
+    """The paper's network (drl_local_planner.qnetwork.DuelingQNetwork, 28 actions)."""
+    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
+
+    return DuelingQNetwork(ArchitectureConfig())
+
+
+# --------------------------------------------------------------------------- agent
+
+
+class D3QNAgent:
+    """Online and target nets, Adam, and the PER-weighted Huber update.
+
+    ``network_factory()`` builds any ``nn.Module`` with ``forward(maps, vector) -> Q (B, n)``;
+    called twice (online, target), so seed torch before constructing the agent.
+    """
+
+    def __init__(
+        self,
+        cfg: D3QNConfig,
+        network_factory: Callable[[], nn.Module] = default_network,
+    ) -> None:
+        self.cfg = cfg
+        self.online = network_factory()
+        self.target = network_factory()
+        self.target.load_state_dict(self.online.state_dict())
+        self.target.requires_grad_(False)
+        self.target.eval()
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        self.updates = 0
+
+    @torch.no_grad()
+    def q_values(self, maps: np.ndarray, vector: np.ndarray) -> np.ndarray:
+        q = self.online(torch.as_tensor(maps), torch.as_tensor(vector))
+        return q.numpy()
+
+    def act(
+        self, obs: Mapping[str, np.ndarray], epsilon: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Epsilon-greedy actions (n,) for a batch of observations.
+
+        Always evaluates the net and draws the same random numbers whatever epsilon is, so
+        the stream of random numbers does not depend on epsilon.
+        """
+        maps = np.asarray(obs["maps"], dtype=np.float32)
+        vector = np.asarray(obs["vector"], dtype=np.float32)
+        q = self.q_values(maps, vector)
+        n = q.shape[0]
+        explore = rng.random(n) < epsilon
+        random_actions = rng.integers(0, q.shape[1], size=n)
+        return np.where(explore, random_actions, q.argmax(axis=1)).astype(np.int64)
+
+    def update(self, batch: Batch) -> Dict[str, Any]:
+        """One gradient step; returns loss, mean_q, td_abs_mean and td_errors (B,) for PER."""
+        cfg = self.cfg
+        maps = torch.as_tensor(batch.maps)
+        vector = torch.as_tensor(batch.vector)
+        next_maps = torch.as_tensor(batch.next_maps)
+        next_vector = torch.as_tensor(batch.next_vector)
+        actions = torch.as_tensor(batch.actions, dtype=torch.int64)
+        rewards = torch.as_tensor(batch.rewards, dtype=torch.float32)
+        terminated = torch.as_tensor(batch.terminated, dtype=torch.bool)
+        weights = torch.as_tensor(batch.weights, dtype=torch.float32)
+
+        with torch.no_grad():
+            next_q_target = self.target(next_maps, next_vector)
+            if cfg.double:
+                next_q_online = self.online(next_maps, next_vector)
+                target = double_dqn_target(
+                    rewards, terminated, next_q_online, next_q_target, cfg.gamma
+                )
+            else:
+                target = max_target(rewards, terminated, next_q_target, cfg.gamma)
+
+        q = self.online(maps, vector).gather(1, actions[:, None]).squeeze(1)
+        td = target - q
+        per_sample = nn.functional.huber_loss(q, target, reduction="none", delta=cfg.huber_delta)
+        loss = (weights * per_sample).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.online.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.updates += 1
+
+        td_np = td.detach().numpy()
+        return {
+            "loss": float(loss.detach()),
+            "mean_q": float(q.detach().mean()),
+            "td_abs_mean": float(np.abs(td_np).mean()),
+            "td_errors": td_np,
+        }
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.online.state_dict())
+
+    def maybe_sync_target(self) -> bool:
+        """Sync after every ``target_sync_every``-th update; True when it did."""
+        if self.updates > 0 and self.updates % self.cfg.target_sync_every == 0:
+            self.sync_target()
+            return True
+        return False
+
+    def state_dict(self) -> Dict[str, Any]:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,333 @@
+"""The ROS bridge env: training through the very topics and services the robot uses.
+
+`RosBridgeNavEnv` drives a lock-step `sim_node` and a `costmap_node` in one namespace: it
+calls the sim's `~reset` and `~step` (the command travels inside the step request, so there
+is no topic/service race), then waits for the costmap (full grid or update) and the odometry
+stamped with that step's sim time, and builds the observation with the planner's own
+`ObservationBuilder` from what arrived. Reward and termination come from `NavTask` over the
+sim's ground truth, exactly as in `InProcessNavEnv`.
+
+The env starts the two nodes itself (`RosWorld.start`) or attaches to ones already running
+in `namespace` on the current master. rospy is initialised once per process
+(`ensure_rospy`); several envs in one process use several namespaces.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+
+from drl_local_planner.actions import ActionTable
+from drl_local_planner.observation import ObservationBuilder, ObservationConfig
+from training.envs import CURRICULUM_KEYS, NavEnvConfig, NavTask, global_path, obs_dict
+
+__all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy"]
+
+
+def ensure_rospy(name: str = "ros_bridge_env"):
+    import rospy
+
+    if not rospy.core.is_initialized():
+        rospy.init_node(name, anonymous=True, disable_signals=True)
+    return rospy
+
+
+def _yaw(q) -> float:
+    import math
+
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _pose_of(odom) -> Tuple[float, float, float]:
+    p, q = odom.pose.pose.position, odom.pose.pose.orientation
+    return (p.x, p.y, _yaw(q))
+
+
+class RosWorld:
+    """A lock-step sim_node + costmap_node pair in one namespace, started with rosrun."""
+
+    def __init__(
+        self,
+        namespace: str,
+        sim_params: Dict[str, Any],
+        costmap_params: Dict[str, Any],
+        log_dir: Path,
+    ) -> None:
+        from drl_local_planner.processes import ProcessGroup
+
+        self.namespace = namespace.rstrip("/")
+        env = dict(os.environ)
+        env["ROS_NAMESPACE"] = self.namespace
+        self.group = ProcessGroup(log_dir, env)
+        params = [f"_{k}:={_rosparam(v)}" for k, v in sim_params.items()]
+        ns = self.namespace
+        remap = [f"/tf:={ns}/tf", f"/tf_static:={ns}/tf_static", f"/clock:={ns}/clock"]
+        self.group.start(
+            f"sim{ns.replace('/', '_')}",
+            ["rosrun", "box2d_sim", "sim_node", "_mode:=lockstep", *params],
+        )
+        costmap = [f"_{k}:={_rosparam(v)}" for k, v in costmap_params.items()]
+        self.group.start(
+            f"costmap{ns.replace('/', '_')}",
+            ["rosrun", "drl_local_planner", "costmap_node", *remap, *costmap],
+        )
+
+    def stop(self) -> None:
+        self.group.stop_all()
+
+
+def _rosparam(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+class _Latest:
+    """Messages of one topic, kept by stamp, with a condition to wait on."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.by_stamp: Dict[int, Any] = {}
+        self.count = 0
+
+    def put(self, stamp_ns: int, msg) -> None:
+        with self.cond:
+            self.by_stamp[stamp_ns] = msg
+            self.count += 1
+            if len(self.by_stamp) > 64:
+                for key in sorted(self.by_stamp)[:-32]:
+                    del self.by_stamp[key]
+            self.cond.notify_all()
+
+    def wait(self, stamp_ns: int, timeout: float, what: str):
+        with self.cond:
+            if not self.cond.wait_for(lambda: stamp_ns in self.by_stamp, timeout=timeout):
+                raise TimeoutError(f"no {what} stamped {stamp_ns * 1e-9:.3f} s within {timeout} s")
+            return self.by_stamp[stamp_ns]
+
+    def clear(self) -> None:
+        with self.cond:
+            self.by_stamp.clear()
+
+
+class RosBridgeNavEnv(gym.Env):
+    """Same spaces, reward and observation function as InProcessNavEnv, over ROS."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        namespace: str,
+        config: Optional[NavEnvConfig] = None,
+        start_world: bool = True,
+        log_dir: Optional[Path] = None,
+        timeout: float = 10.0,
+    ) -> None:
+        self.cfg = config or NavEnvConfig()
+        self.obs_cfg = ObservationConfig(**self.cfg.observation)
+        self.actions = ActionTable()
+        self.builder = ObservationBuilder(self.obs_cfg)
+        self.task = NavTask(self.cfg.reward, self.cfg.max_steps)
+        self.timeout = timeout
+        self.curriculum: Dict[str, Any] = {}
+        size = self.obs_cfg.size
+        self.observation_space = gym.spaces.Dict(
+            {
+                "maps": gym.spaces.Box(0.0, 1.0, (self.obs_cfg.history, size, size), np.float32),
+                "vector": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Discrete(self.actions.n_actions)
+        self.namespace = namespace.rstrip("/")
+        self.world: Optional[RosWorld] = None
+        if start_world:
+            log_dir = log_dir or Path("output") / "ros_env_logs"
+            log_dir.mkdir(parents=True, exist_ok=True)
+            self.world = RosWorld(
+                self.namespace, dict(self.cfg.sim), dict(self.cfg.costmap), log_dir
+            )
+        self._connect()
+
+    # --- ROS plumbing -------------------------------------------------------------------------
+
+    def _connect(self) -> None:
+        from map_msgs.msg import OccupancyGridUpdate
+        from nav_msgs.msg import OccupancyGrid, Odometry
+
+        from box2d_sim.srv import Reset, Step
+        from drl_local_planner import ros_grid
+
+        self._ros_grid = ros_grid
+        rospy = ensure_rospy()
+        ns = self.namespace
+        deadline = time.monotonic() + 60.0
+        for name in (f"{ns}/sim/reset", f"{ns}/sim/step"):
+            remaining = max(0.1, deadline - time.monotonic())
+            rospy.wait_for_service(name, timeout=remaining)
+        from std_srvs.srv import Empty
+
+        rospy.wait_for_service(f"{ns}/costmap/clear_costmaps", timeout=60.0)
+        self._clear_srv = rospy.ServiceProxy(f"{ns}/costmap/clear_costmaps", Empty, persistent=True)
+        self._reset_srv = rospy.ServiceProxy(f"{ns}/sim/reset", Reset, persistent=True)
+        self._step_srv = rospy.ServiceProxy(f"{ns}/sim/step", Step, persistent=True)
+        self._grid_lock = threading.Lock()
+        self._grid = None
+        self._grids = _Latest()
+        self._odoms = _Latest()
+        self._maps: List = []
+        self._map_cond = threading.Condition()
+        big = 2**24
+        topic = f"{ns}/move_base/local_costmap/costmap"
+        self._subs = [
+            rospy.Subscriber(
+                topic, OccupancyGrid, self._on_grid, queue_size=10, buff_size=big, tcp_nodelay=True
+            ),
+            rospy.Subscriber(
+                topic + "_updates",
+                OccupancyGridUpdate,
+                self._on_update,
+                queue_size=10,
+                buff_size=big,
+                tcp_nodelay=True,
+            ),
+            rospy.Subscriber(
+                f"{ns}/odom", Odometry, self._on_odom, queue_size=10, tcp_nodelay=True
+            ),
+            rospy.Subscriber(f"{ns}/map", OccupancyGrid, self._on_map, queue_size=2, buff_size=big),
+        ]
+        while not all(s.get_num_connections() for s in self._subs):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"sim/costmap topics in {ns} did not connect")
+            time.sleep(0.05)
+
+    def _on_grid(self, msg) -> None:
+        try:
+            grid = self._ros_grid.grid_from_msg(msg)
+        except self._ros_grid.GridError:
+            return
+        with self._grid_lock:
+            self._grid = grid
+        self._grids.put(msg.header.stamp.to_nsec(), grid)
+
+    def _on_update(self, msg) -> None:
+        with self._grid_lock:
+            if self._grid is None:
+                return
+            try:
+                self._grid = self._ros_grid.apply_update(self._grid, msg)
+            except self._ros_grid.GridError:
+                return
+            grid = self._grid
+        self._grids.put(msg.header.stamp.to_nsec(), grid)
+
+    def _on_odom(self, msg) -> None:
+        self._odoms.put(msg.header.stamp.to_nsec(), msg)
+
+    def _on_map(self, msg) -> None:
+        with self._map_cond:
+            self._maps.append(msg)
+            self._map_cond.notify_all()
+
+    # --- gym API ----------------------------------------------------------------------------
+
+    def set_curriculum(self, params: Dict[str, Any]) -> None:
+        unknown = sorted(set(params) - set(CURRICULUM_KEYS))
+        if unknown:
+            raise ValueError(f"curriculum: unknown scenario key(s) {unknown}")
+        self.curriculum = dict(params)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
+        super().reset(seed=seed)
+        episode_seed = int(self.np_random.integers(0, 2**31 - 1))
+        params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        with self._map_cond:
+            maps_before = len(self._maps)
+        self._grids.clear()
+        self._odoms.clear()
+        with self._grid_lock:
+            self._grid = None
+        # A new episode is a new world: the costmap forgets the old one first (the in-process
+        # env starts a fresh LocalCostmap), then the sim's reset scan fills it.
+        self._clear_srv()
+        answer = self._reset_srv(
+            seed=episode_seed,
+            num_static_obstacles=params.get("num_static_obstacles", -1),
+            num_moving_obstacles=params.get("num_moving_obstacles", -1),
+            min_goal_distance=params.get("min_goal_distance", 0.0),
+            max_goal_distance=params.get("max_goal_distance", 0.0),
+            arena_size=params.get("arena_size", 0.0),
+        )
+        if not answer.success:
+            raise RuntimeError(f"sim reset refused: {answer.message}")
+        with self._map_cond:
+            if not self._map_cond.wait_for(
+                lambda: len(self._maps) > maps_before, timeout=self.timeout
+            ):
+                raise TimeoutError("no map after reset")
+            map_msg = self._maps[-1]
+        static = self._ros_grid.grid_from_msg(map_msg)
+        start = (answer.start.x, answer.start.y, answer.start.theta)
+        goal = (answer.goal.x, answer.goal.y)
+        # Plan from the robot's own pose (Box2D keeps float32 positions), as in-process.
+        stamp_ns = answer.stamp.to_nsec()
+        pose = _pose_of(self._odoms.wait(stamp_ns, self.timeout, "odometry"))
+        radius = float(self.cfg.costmap.get("robot_radius", 0.2))
+        self.path = global_path(
+            static.data, static.resolution, static.origin, pose[:2], goal, radius
+        )
+        self.builder.reset()
+        obs, _ = self._observe(stamp_ns)
+        self.task.start(pose[:2], goal)
+        info = {
+            "episode_seed": episode_seed,
+            "world_id": answer.world_id,
+            "start": start,
+            "goal": goal,
+        }
+        return obs_dict(obs), info
+
+    def _observe(self, stamp_ns: int):
+        grid = self._grids.wait(stamp_ns, self.timeout, "costmap")
+        odom = self._odoms.wait(stamp_ns, self.timeout, "odometry")
+        pose = _pose_of(odom)
+        twist = odom.twist.twist
+        velocity = (twist.linear.x, twist.angular.z)
+        observation = self.builder.build(
+            grid.data, grid.resolution, grid.origin, pose, self.path, velocity
+        )
+        return observation, pose
+
+    def step(self, action):
+        v, w = self.actions.command(int(action))
+        return self.step_velocity(v, w)
+
+    def step_velocity(self, v: float, w: float):
+        from geometry_msgs.msg import Twist
+
+        command = Twist()
+        command.linear.x, command.angular.z = float(v), float(w)
+        answer = self._step_srv(use_command=True, command=command)
+        if not answer.success:
+            raise RuntimeError(f"sim step refused: {answer.message}")
+        obs, _ = self._observe(answer.stamp.to_nsec())
+        pose = (answer.pose.x, answer.pose.y, answer.pose.theta)
+        reward, terminated, truncated, facts = self.task.step(pose[:2], bool(answer.collision))
+        info = dict(facts, pose=pose, goal=self.task.goal, hit=sorted(answer.hit))
+        return obs_dict(obs), reward, terminated, truncated, info
+
+    def close(self) -> None:
+        for sub in getattr(self, "_subs", []):
+            sub.unregister()
+        proxies = ("_reset_srv", "_step_srv", "_clear_srv")
+        for proxy in (getattr(self, name, None) for name in proxies):
+            if proxy is not None:
+                proxy.close()
+        if self.world is not None:
+            self.world.stop()
+            self.world = None
