@@ -1,6 +1,8 @@
-# A config that trains in about an hour on 2 CPU cores (DESIGN.md section 7's prototype:
-# batch 128, 8 envs, one update per 8 transitions, target sync every 1000 updates, epsilon
-# decay over 50k steps, learning starts at 2000; it reached 0.945 greedy success in 70 min).
+# A config that trains in about an hour on 2 CPU cores, after DESIGN.md section 7's
+# prototype (8 envs, one update per 8 transitions, target sync every 1000 updates, epsilon
+# decay over 50k steps, learning starts at 2000) but with batch 64: on this machine one
+# update of the paper's network takes 104 ms at batch 64 against 157 ms at 128 (2 threads),
+# which is ~55 env steps/s instead of ~32 with the same number of samples per second.
 # Everything else as training/configs/paper.yaml.
 run_dir: output/train/cpu
 total_steps: 300000
@@ -11,7 +13,7 @@ log_every: 2000
 d3qn:
   lr: 0.0005
   gamma: 0.99
-  batch_size: 128
+  batch_size: 64
   replay_capacity: 200000
   learning_starts: 2000
   train_every: 8

@@ -6,6 +6,7 @@ the output folder; waits until the `move_base` action server, `/map` and `/scan`
 sends the goals one by one through actionlib with a sim-time timeout per goal; and writes
 `run.bag`, `metrics.json` and `trajectory.png`. Everything is stopped in reverse start order
 (SIGINT, wait, SIGKILL leftovers; the master last) on success, failure and Ctrl-C.
+`--rviz` adds rviz with the shipped layout (rviz/drl_local_planner.rviz) to the processes.
 
 The metrics and the plot are pure functions of numpy arrays (top half of this module), so
 they are tested without ROS; rospy and the message packages are imported only by `run()`.
@@ -44,6 +45,7 @@ __all__ = [
     "build_parser",
     "count_collision_events",
     "default_goals_file",
+    "default_rviz_config",
     "draw_trajectory_png",
     "format_goal_line",
     "format_summary",
@@ -169,6 +171,16 @@ def default_goals_file() -> Path:
     import rospkg  # only when installed somewhere the source layout does not hold
 
     return Path(rospkg.RosPack().get_path("drl_local_planner")) / "config" / "demo_goals.yaml"
+
+
+def default_rviz_config() -> Path:
+    """The shipped rviz layout: drl_local_planner/rviz/drl_local_planner.rviz."""
+    here = Path(__file__).resolve().parents[2] / "rviz" / "drl_local_planner.rviz"
+    if here.is_file():
+        return here
+    import rospkg  # only when installed somewhere the source layout does not hold
+
+    return Path(rospkg.RosPack().get_path("drl_local_planner")) / "rviz" / "drl_local_planner.rviz"
 
 
 def goal_yaws(start: Goal, goals: Sequence[Goal]) -> List[float]:
@@ -416,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--output", help="output folder (default: output/bringup-YYYYmmdd-HHMMSS here)"
     )
     parser.add_argument("--no-bag", action="store_true", help="do not record run.bag")
-    parser.add_argument("--rviz", action="store_true", help="start rviz (not yet supported)")
+    parser.add_argument(
+        "--rviz", action="store_true", help="also start rviz with rviz/drl_local_planner.rviz"
+    )
     parser.add_argument(
         "--setup-timeout",
         type=float,
@@ -439,6 +453,7 @@ class _Options:
     real_time_factor: float
     output: Path
     bag: bool
+    rviz: bool
     setup_timeout: float
     planner_command: Optional[List[str]]
     costmap_command: Optional[List[str]]
@@ -463,8 +478,6 @@ def _parse_options(argv: List[str]) -> _Options:
     model = Path(args.model).resolve() if args.model else None
     if model is not None and not model.exists():
         parser.error(f"--model: no such file {args.model}")
-    if args.rviz:
-        print("bringup: --rviz is not supported yet (it comes with the rviz issue); headless run")
     if args.output:
         output = Path(args.output).resolve()
     else:
@@ -487,6 +500,7 @@ def _parse_options(argv: List[str]) -> _Options:
         real_time_factor=args.real_time_factor,
         output=output,
         bag=not args.no_bag,
+        rviz=args.rviz,
         setup_timeout=args.setup_timeout,
         planner_command=command(args.planner_command),
         costmap_command=command(args.costmap_command),
@@ -734,6 +748,8 @@ def _start_nodes(group: ProcessGroup, opts: _Options) -> None:
     if opts.bag:
         bag = ["rosbag", "record", "-O", str(opts.output / "run.bag"), *RECORDED_TOPICS]
         group.start("rosbag_record", [*bag, "__name:=bringup_record"])
+    if opts.rviz:
+        group.start("rviz", ["rviz", "-d", str(default_rviz_config()), "__name:=bringup_rviz"])
 
 
 def _drive(opts: _Options, group: ProcessGroup) -> Dict[str, Any]:
