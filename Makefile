@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 ROSENV := source catkin_ws/devel/setup.bash &&
 
-.PHONY: setup test lint pytest bench sim demo clean
+.PHONY: setup test lint pytest bench sim demo train clean
 
 setup:
 	@bash tools/setup.sh
@@ -34,6 +34,10 @@ sim: setup
 # Options go in ARGS, e.g. `make demo ARGS="--real-time-factor 0 --goals '2,1 4,2'"`.
 demo: setup
 	$(ROSENV) rosrun drl_local_planner bringup $(ARGS)
+
+# Curricular D3QN on the CPU config (resume a killed run with ARGS=--resume).
+train: setup
+	$(ROSENV) $(PY) -m training train training/configs/cpu.yaml $(ARGS)
 
 clean:
 	rm -rf catkin_ws/build catkin_ws/devel

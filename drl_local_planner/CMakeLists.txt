@@ -12,3 +12,6 @@ catkin_install_python(PROGRAMS
   scripts/planner_node
   scripts/bringup
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+
+install(DIRECTORY rviz models config
+  DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

@@ -17,5 +17,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>tf2_ros</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rviz</exec_depend>
   <exec_depend>box2d_sim</exec_depend>
 </package>
