@@ -13,6 +13,8 @@ from drl_local_planner.planner import (
     GoalMonitor,
     GoalStatus,
     LocalPlannerCore,
+    compose,
+    invert,
     straight_path,
     transform_path,
 )
@@ -164,3 +166,12 @@ def test_straight_path_and_transform():
     np.testing.assert_allclose(path[:, 0], [0, 0.25, 0.5, 0.75, 1.0])
     moved = transform_path(path, (1.0, 2.0, math.pi / 2))
     np.testing.assert_allclose(moved[-1], [1.0, 3.0], atol=1e-12)
+
+
+def test_compose_and_invert_2d_poses():
+    a, b = (1.0, 2.0, 0.7), (0.3, -0.4, 0.2)
+    np.testing.assert_allclose(compose(invert(a), compose(a, b)), b, atol=1e-12)
+    # Robot 1 m ahead of a frame that sits at (2, 0) turned by 90 degrees: at (2, 1).
+    np.testing.assert_allclose(
+        compose((2.0, 0.0, math.pi / 2), (1.0, 0.0, 0.0)), (2.0, 1.0, math.pi / 2), atol=1e-12
+    )

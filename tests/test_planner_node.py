@@ -32,6 +32,7 @@ class FakeRobot:
         self.pose = [1.0, 1.0, 0.0]
         self.publish_costmap = True
         self.publish_odom = True
+        self.publish_tf = True
         self.costmap_value = 0
         self.obstacle_ahead = obstacle_ahead
         self.cmds: List = []
@@ -106,7 +107,8 @@ class FakeRobot:
             tf.transform.translation.x, tf.transform.translation.y = self.pose[:2]
             tf.transform.rotation.z = math.sin(self.pose[2] / 2)
             tf.transform.rotation.w = math.cos(self.pose[2] / 2)
-            self.tf_pub.publish(tf2_ros.TFMessage(transforms=[tf]))
+            if self.publish_tf:
+                self.tf_pub.publish(tf2_ros.TFMessage(transforms=[tf]))
             if self.publish_odom:
                 odom = Odometry()
                 odom.header.stamp, odom.header.frame_id = now, "odom"
@@ -239,7 +241,7 @@ def test_preemption_and_cancel_publish_zero(planner):
     assert last.linear.x == 0.0 and last.angular.z == 0.0
 
 
-@pytest.mark.parametrize("stop_input", ["costmap", "odom"])
+@pytest.mark.parametrize("stop_input", ["costmap", "odom", "tf"])
 def test_stale_input_gives_zero_twist_within_one_period(planner, stop_input):
     robot, client, process = _drive_goal(planner)
     setattr(robot, f"publish_{stop_input}", False)

@@ -1,4 +1,5 @@
-"""Command line: ``python -m training train CONFIG [--resume] [--total-steps N]``.
+"""Command line: ``python -m training train CONFIG [--resume] [--total-steps N]``, and
+``python -m training ppo CONFIG [--total-steps N]`` (the PPO baseline, training.ppo).
 
 Subcommands are argparse subparsers; add one with a ``_add_<name>(subparsers)`` function
 that sets ``func`` and list it in ``_COMMANDS``.
@@ -34,7 +35,29 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_train)
 
 
-_COMMANDS: List[Callable[[argparse._SubParsersAction], None]] = [_add_train]
+def _run_ppo(args: argparse.Namespace) -> int:
+    from training.ppo import PPOConfig, train_ppo
+
+    cfg = PPOConfig.from_yaml(args.config)
+    if args.run_dir is not None:
+        cfg.run_dir = args.run_dir
+    result = train_ppo(cfg, total_steps=args.total_steps, progress=True)
+    print(
+        f"done: {result.step} steps, {result.updates} updates, {result.episodes} episodes; "
+        f"checkpoint {result.checkpoint}"
+    )
+    return 0
+
+
+def _add_ppo(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("ppo", help="train the PPO scan baseline (training/configs/ppo.yaml)")
+    p.add_argument("config", help="PPO config YAML (training.ppo.PPOConfig)")
+    p.add_argument("--total-steps", type=int, default=None, help="override total_steps")
+    p.add_argument("--run-dir", default=None, help="override run_dir")
+    p.set_defaults(func=_run_ppo)
+
+
+_COMMANDS: List[Callable[[argparse._SubParsersAction], None]] = [_add_train, _add_ppo]
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -45,11 +68,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     from training.curriculum import CurriculumError
     from training.d3qn import D3QNConfigError
+    from training.ppo import PPOConfigError
     from training.trainer import TrainConfigError
 
+    errors = (TrainConfigError, D3QNConfigError, CurriculumError, PPOConfigError)
     try:
         return int(args.func(args))
-    except (TrainConfigError, D3QNConfigError, CurriculumError) as exc:  # one line, no traceback
+    except errors as exc:  # one line, no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

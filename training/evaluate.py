@@ -6,7 +6,8 @@ Test sets (seeded, the same for every method):
   matches the paper's count);
 - `moving`: the same with 4 people walking among the obstacles.
 
-Methods: the model (greedy D3QN, any checkpoint), `vfh` and `dwa` (training.baselines).
+Methods: the model (greedy D3QN, any checkpoint), `vfh` and `dwa` (training.baselines),
+`ppo` (greedy PPO scan policy, training.ppo; `--baselines ...,ppo --ppo-model PATH`).
 Metrics (the paper's four, plus two): E_r (mean episode return), success rate, reach steps
 (mean steps of successful episodes), mean |delta w| per step (rad/s), collision rate,
 timeout rate. `--noise 0,0.1,0.2,0.3` adds the laser-noise sweep (Fig. 6) and a PNG.
@@ -223,7 +224,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         "--seed", type=int, default=100_000, help="first test seed (kept apart from training seeds)"
     )
     parser.add_argument("--sets", default="static,moving")
-    parser.add_argument("--baselines", default="vfh,dwa", help="comma list, or 'none'")
+    parser.add_argument(
+        "--baselines", default="vfh,dwa", help="comma list of vfh, dwa, ppo; or 'none'"
+    )
+    parser.add_argument("--ppo-model", help="PPO checkpoint (training.ppo) for the ppo baseline")
     parser.add_argument("--noise", default="0", help="comma list of laser noise std [m]")
     parser.add_argument("--backend", default="torch", choices=["torch", "numpy"])
     parser.add_argument("--json", type=Path, help="write the table as JSON")
@@ -238,10 +242,20 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not Path(args.model).is_file():
             parser.error(f"model file not found: {args.model}")
         methods["d3qn"] = model_actor(args.model, args.backend)
-    for name in [b for b in args.baselines.split(",") if b and b != "none"]:
-        if name not in ("vfh", "dwa"):
-            parser.error(f"unknown baseline {name!r} (vfh, dwa)")
-        methods[name] = baseline_actor(VFHPlanner() if name == "vfh" else DWAPlanner())
+    baselines = [b for b in args.baselines.split(",") if b and b != "none"]
+    if args.ppo_model and "ppo" not in baselines:
+        parser.error("--ppo-model given but ppo is not in --baselines")
+    for name in baselines:
+        if name not in ("vfh", "dwa", "ppo"):
+            parser.error(f"unknown baseline {name!r} (vfh, dwa, ppo)")
+        if name == "ppo":
+            if not args.ppo_model or not Path(args.ppo_model).is_file():
+                parser.error(f"the ppo baseline needs --ppo-model FILE (got {args.ppo_model!r})")
+            from training.ppo import PPOPolicy
+
+            methods[name] = PPOPolicy.load(args.ppo_model).act
+        else:
+            methods[name] = baseline_actor(VFHPlanner() if name == "vfh" else DWAPlanner())
     if not methods:
         parser.error("nothing to evaluate: give a MODEL or baselines")
     noise = [float(x) for x in args.noise.split(",")]

@@ -248,9 +248,10 @@ class SimNode:
             markers.append(rm.disc_marker(i, "moving", (cx, cy), r, frame, stamp, orange, 1.7))
         circle, polygon = self.sim.robot.footprint_world()
         if circle is not None:
-            markers.append(
-                rm.disc_marker(0, "robot", circle[:2], circle[2], frame, stamp, blue, 0.3)
-            )
+            # Drawn a little inside the true outline, so a costmap footprint display on top of
+            # the same robot stays visible around it.
+            body = 0.75 * circle[2]
+            markers.append(rm.disc_marker(0, "robot", circle[:2], body, frame, stamp, blue, 0.3))
         else:
             markers.append(rm.polygon_marker(0, "robot", polygon, frame, stamp, blue, 0.05))
         return MarkerArray(markers=markers)

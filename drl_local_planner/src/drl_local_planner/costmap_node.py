@@ -313,7 +313,7 @@ class CostmapNode:
                 self._pending_stamp = stamp
             else:
                 self._publish(stamp)
-            self._publish_footprint(stamp)
+            self._publish_footprint()
 
     def _restart(self) -> None:
         # A fresh window, not just cleared cells: costmap_2d's origin shifts truncate toward
@@ -403,11 +403,12 @@ class CostmapNode:
         with self._lock:
             return self._grid_msg() if self._published is not None else None
 
-    def _publish_footprint(self, stamp: Optional[rospy.Time] = None) -> None:
-        # In the base frame, stamped with each update, so viewers (rviz) move it with the robot.
+    def _publish_footprint(self) -> None:
+        # In the base frame with stamp 0 ("latest transform"); republished with every update
+        # so viewers such as rviz move it along with the robot.
         msg = PolygonStamped()
         msg.header.frame_id = self.base_frame
-        msg.header.stamp = stamp if stamp is not None else rospy.Time(0)
+        msg.header.stamp = rospy.Time(0)
         msg.polygon.points = [
             Point32(x=float(x), y=float(y), z=0.0) for x, y in footprint_polygon(self.config)
         ]

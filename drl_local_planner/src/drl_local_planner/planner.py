@@ -21,7 +21,16 @@ from drl_local_planner.actions import ActionTable
 from drl_local_planner.observation import Observation, ObservationBuilder, ObservationError
 from drl_local_planner.safety import CostmapView, SafetyConfig, SafetyLayer
 
-__all__ = ["Decision", "GoalMonitor", "GoalStatus", "LocalPlannerCore", "straight_path"]
+__all__ = [
+    "Decision",
+    "GoalMonitor",
+    "GoalStatus",
+    "LocalPlannerCore",
+    "compose",
+    "invert",
+    "straight_path",
+    "transform_path",
+]
 
 
 @dataclass
@@ -195,3 +204,15 @@ def transform_path(path: np.ndarray, transform: Sequence[float]) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     pts = np.asarray(path, dtype=np.float64)
     return np.column_stack([tx + c * pts[:, 0] - s * pts[:, 1], ty + s * pts[:, 0] + c * pts[:, 1]])
+
+
+def compose(a: Tuple[float, float, float], b: Tuple[float, float, float]):
+    """Pose b given in frame a's child, expressed in a's parent: a * b for 2-D poses."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+
+def invert(a: Tuple[float, float, float]):
+    """The inverse 2-D transform: compose(invert(a), a) is the identity."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])

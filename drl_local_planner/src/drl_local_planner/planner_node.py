@@ -44,6 +44,8 @@ from drl_local_planner.planner import (
     GoalMonitor,
     GoalStatus,
     LocalPlannerCore,
+    compose,
+    invert,
     straight_path,
     transform_path,
 )
@@ -450,9 +452,10 @@ class PlannerNode:
             self._publish_zero()
             return GoalStatus.ACTIVE, None
         try:
-            robot_global, _ = self._lookup(cfg.global_frame, cfg.robot_base_frame)
             robot_local, tf_stamp = self._lookup(grid.frame_id, cfg.robot_base_frame)
             global_to_local, _ = self._lookup(grid.frame_id, cfg.global_frame)
+            # Two lookups per cycle: the robot in the global frame follows from these.
+            robot_global = compose(invert(global_to_local), robot_local)
         except tf2_ros.TransformException as err:
             self._warn("tf", f"tf lookup failed: {err}: zero twist")
             self.core.stop(["tf"])
