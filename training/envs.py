@@ -28,6 +28,7 @@ from drl_local_planner.planner import straight_path
 
 __all__ = [
     "InProcessNavEnv",
+    "NavEnvBase",
     "NavEnvConfig",
     "NavTask",
     "RewardConfig",
@@ -137,21 +138,19 @@ def obs_dict(observation: Observation) -> Dict[str, np.ndarray]:
     return {"maps": observation.maps, "vector": observation.vector}
 
 
-class InProcessNavEnv(gym.Env):
-    """One world, stepped in-process; same classes, same order of updates as the ROS graph."""
+class NavEnvBase(gym.Env):
+    """What both transports share: spaces, action table, observation builder, task."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, config: Optional[NavEnvConfig] = None) -> None:
         self.cfg = config or NavEnvConfig()
-        sim_kwargs = dict(self.cfg.sim)
-        self.sim = Simulation(SimulationConfig(**sim_kwargs))
-        self.costmap_cfg = CostmapConfig(**self.cfg.costmap)
         self.obs_cfg = ObservationConfig(**self.cfg.observation)
         self.actions = ActionTable()
         self.builder = ObservationBuilder(self.obs_cfg)
         self.task = NavTask(self.cfg.reward, self.cfg.max_steps)
         self.curriculum: Dict[str, Any] = {}
+        self.path = np.zeros((0, 2))
         size = self.obs_cfg.size
         self.observation_space = gym.spaces.Dict(
             {
@@ -160,14 +159,30 @@ class InProcessNavEnv(gym.Env):
             }
         )
         self.action_space = gym.spaces.Discrete(self.actions.n_actions)
-        self.costmap = LocalCostmap(self.costmap_cfg)
-        self.path = np.zeros((0, 2))
 
     def set_curriculum(self, params: Dict[str, Any]) -> None:
+        """Scenario settings for the following resets (SimulationConfig names)."""
         unknown = sorted(set(params) - set(CURRICULUM_KEYS))
         if unknown:
             raise ValueError(f"curriculum: unknown scenario key(s) {unknown}")
         self.curriculum = dict(params)
+
+    def step(self, action):
+        v, w = self.actions.command(int(action))
+        return self.step_velocity(v, w)
+
+    def step_velocity(self, v: float, w: float):
+        raise NotImplementedError
+
+
+class InProcessNavEnv(NavEnvBase):
+    """One world, stepped in-process; same classes, same order of updates as the ROS graph."""
+
+    def __init__(self, config: Optional[NavEnvConfig] = None) -> None:
+        super().__init__(config)
+        self.sim = Simulation(SimulationConfig(**dict(self.cfg.sim)))
+        self.costmap_cfg = CostmapConfig(**self.cfg.costmap)
+        self.costmap = LocalCostmap(self.costmap_cfg)
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
         super().reset(seed=seed)
@@ -231,10 +246,6 @@ class InProcessNavEnv(gym.Env):
             self.path,
             self.sim.robot_velocity(),
         )
-
-    def step(self, action):
-        v, w = self.actions.command(int(action))
-        return self.step_velocity(v, w)
 
     def step_velocity(self, v: float, w: float):
         """One control period under (v, w): what classical baselines drive with."""

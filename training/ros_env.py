@@ -20,12 +20,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-import gymnasium as gym
-import numpy as np
-
-from drl_local_planner.actions import ActionTable
-from drl_local_planner.observation import ObservationBuilder, ObservationConfig
-from training.envs import CURRICULUM_KEYS, NavEnvConfig, NavTask, global_path, obs_dict
+from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict
 
 __all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy"]
 
@@ -116,10 +111,8 @@ class _Latest:
             self.by_stamp.clear()
 
 
-class RosBridgeNavEnv(gym.Env):
+class RosBridgeNavEnv(NavEnvBase):
     """Same spaces, reward and observation function as InProcessNavEnv, over ROS."""
-
-    metadata = {"render_modes": []}
 
     def __init__(
         self,
@@ -129,21 +122,8 @@ class RosBridgeNavEnv(gym.Env):
         log_dir: Optional[Path] = None,
         timeout: float = 10.0,
     ) -> None:
-        self.cfg = config or NavEnvConfig()
-        self.obs_cfg = ObservationConfig(**self.cfg.observation)
-        self.actions = ActionTable()
-        self.builder = ObservationBuilder(self.obs_cfg)
-        self.task = NavTask(self.cfg.reward, self.cfg.max_steps)
+        super().__init__(config)
         self.timeout = timeout
-        self.curriculum: Dict[str, Any] = {}
-        size = self.obs_cfg.size
-        self.observation_space = gym.spaces.Dict(
-            {
-                "maps": gym.spaces.Box(0.0, 1.0, (self.obs_cfg.history, size, size), np.float32),
-                "vector": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
-            }
-        )
-        self.action_space = gym.spaces.Discrete(self.actions.n_actions)
         self.namespace = namespace.rstrip("/")
         self.world: Optional[RosWorld] = None
         if start_world:
@@ -236,12 +216,6 @@ class RosBridgeNavEnv(gym.Env):
 
     # --- gym API ----------------------------------------------------------------------------
 
-    def set_curriculum(self, params: Dict[str, Any]) -> None:
-        unknown = sorted(set(params) - set(CURRICULUM_KEYS))
-        if unknown:
-            raise ValueError(f"curriculum: unknown scenario key(s) {unknown}")
-        self.curriculum = dict(params)
-
     def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(0, 2**31 - 1))
@@ -302,10 +276,6 @@ class RosBridgeNavEnv(gym.Env):
             grid.data, grid.resolution, grid.origin, pose, self.path, velocity
         )
         return observation, pose
-
-    def step(self, action):
-        v, w = self.actions.command(int(action))
-        return self.step_velocity(v, w)
 
     def step_velocity(self, v: float, w: float):
         from geometry_msgs.msg import Twist
