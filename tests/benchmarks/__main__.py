@@ -13,10 +13,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tests.benchmarks import bench_planner, bench_sim
+from tests.benchmarks import bench_planner, bench_sim, bench_training
 from tests.rosgraph_harness import RosGraph
 
-SUITES = {"sim": bench_sim.run, "planner": bench_planner.run}
+SUITES = {
+    "sim": bench_sim.run,
+    "planner": bench_planner.run,
+    "training": bench_training.run,
+}
 
 
 def main() -> int:
