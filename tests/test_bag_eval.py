@@ -3,6 +3,7 @@ checked against numbers computed by hand, bad bags, outputs, replay, and one rea
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -520,15 +521,20 @@ def test_bag_recorded_by_rosbag_record(tmp_path, ros_nodes, rospy_client):
         cmd.publish(Twist())
         time.sleep(0.3)
     finally:
-        if recorder.poll() is None:
-            recorder.send_signal(signal.SIGINT)  # rosbag closes (indexes) the bag on SIGINT
-        try:
-            recorder.wait(timeout=15.0)
-        finally:
-            if recorder.poll() is None:
-                import os
+        # SIGINT to the whole group: Debian's `rosbag` wrapper may exit before the recorder
+        # it started has closed (indexed) the bag, so wait for every member to be gone.
+        import os
 
-                os.killpg(recorder.pid, signal.SIGKILL)
+        from drl_local_planner.processes import group_members
+
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(recorder.pid, signal.SIGINT)
+        deadline = time.monotonic() + 15.0
+        while group_members(recorder.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(recorder.pid, signal.SIGKILL)
+        recorder.wait(timeout=5.0)
         cmd.unregister()
         goal.unregister()
     assert bag.is_file(), "rosbag record left no closed bag"
