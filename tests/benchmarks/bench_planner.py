@@ -143,11 +143,81 @@ def bench_planner_cycle(graph: RosGraph, rospy, backend: str, seconds: float = 2
     }
 
 
+def bench_costmap_node(graph: RosGraph, rospy, steps: int = 300) -> Dict[str, float]:
+    """Scan in -> grid out through ROS: arrival of a step's costmap (or update) minus
+    arrival of the scan with the same stamp, both seen by this client."""
+    from geometry_msgs.msg import Twist
+    from map_msgs.msg import OccupancyGridUpdate
+    from nav_msgs.msg import OccupancyGrid
+    from sensor_msgs.msg import LaserScan
+
+    from box2d_sim.srv import Step
+
+    ns = "/bench_costmap"
+    remap = [f"/tf:={ns}/tf", f"/tf_static:={ns}/tf_static", f"/clock:={ns}/clock"]
+    graph.rosrun(
+        "box2d_sim",
+        "sim_node",
+        "_mode:=lockstep",
+        "_generate:=true",
+        "_num_static_obstacles:=20",
+        "_num_moving_obstacles:=5",
+        namespace=ns,
+    )
+    graph.rosrun("drl_local_planner", "costmap_node", *remap, namespace=ns)
+    scans: Dict[int, float] = {}
+    grids: Dict[int, float] = {}
+
+    def keep(store):
+        return lambda m: store.setdefault(m.header.stamp.to_nsec(), time.perf_counter())
+
+    big = 2**24
+    subs = [
+        rospy.Subscriber(
+            f"{ns}/scan", LaserScan, keep(scans), queue_size=10, buff_size=big, tcp_nodelay=True
+        ),
+        rospy.Subscriber(
+            f"{ns}/move_base/local_costmap/costmap",
+            OccupancyGrid,
+            keep(grids),
+            queue_size=10,
+            buff_size=big,
+            tcp_nodelay=True,
+        ),
+        rospy.Subscriber(
+            f"{ns}/move_base/local_costmap/costmap_updates",
+            OccupancyGridUpdate,
+            keep(grids),
+            queue_size=10,
+            buff_size=big,
+            tcp_nodelay=True,
+        ),
+    ]
+    rospy.wait_for_service(f"{ns}/sim/step", timeout=60.0)
+    step = rospy.ServiceProxy(f"{ns}/sim/step", Step, persistent=True)
+    while not all(sub.get_num_connections() for sub in subs):
+        time.sleep(0.05)
+    twist = Twist()
+    for k in range(steps):
+        twist.linear.x, twist.angular.z = 0.5, 0.4 if (k // 25) % 2 else -0.4
+        stamp = step(use_command=True, command=twist).stamp.to_nsec()
+        deadline = time.monotonic() + 5.0
+        while stamp not in grids and time.monotonic() < deadline:
+            time.sleep(0.0002)
+    step.close()
+    for sub in subs:
+        sub.unregister()
+    latency = [1e3 * (grids[t] - scans[t]) for t in scans if t in grids]
+    return {f"{k}_ms" if k != "n" else k: v for k, v in _percentiles(latency).items()}
+
+
 def run(graph: RosGraph, rospy) -> Dict[str, Dict[str, float]]:
     from tests.benchmarks.bench_sim import print_result
 
     results = {"costmap_core": bench_costmap_core()}
     print_result("costmap core: 360-beam scan -> 6 x 6 m inflated grid", results["costmap_core"])
+    results["costmap_node"] = bench_costmap_node(graph, rospy)
+    print_result("costmap_node through ROS: scan in -> grid out", results["costmap_node"])
     results["global_plan"] = bench_global_plan()
     print_result("global plan, 20 x 20 m map at 0.05 m", results["global_plan"])
     for backend in ("torch", "numpy"):
