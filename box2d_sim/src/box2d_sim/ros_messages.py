@@ -108,6 +108,16 @@ def color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
     return ColorRGBA(r=r, g=g, b=b, a=a)
 
 
+def _marker(
+    kind: int, marker_id: int, namespace: str, frame_id: str, stamp: rospy.Time, rgba: ColorRGBA
+) -> Marker:
+    marker = Marker(type=kind, action=Marker.ADD, ns=namespace, id=marker_id, color=rgba)
+    marker.header.frame_id = frame_id
+    marker.header.stamp = stamp
+    marker.pose.orientation.w = 1.0
+    return marker
+
+
 def polygon_marker(
     marker_id: int,
     namespace: str,
@@ -118,16 +128,8 @@ def polygon_marker(
     width: float = 0.03,
 ) -> Marker:
     """A closed LINE_STRIP through `points` (world coordinates)."""
-    marker = Marker()
-    marker.header.frame_id = frame_id
-    marker.header.stamp = stamp
-    marker.ns = namespace
-    marker.id = marker_id
-    marker.type = Marker.LINE_STRIP
-    marker.action = Marker.ADD
-    marker.pose.orientation.w = 1.0
+    marker = _marker(Marker.LINE_STRIP, marker_id, namespace, frame_id, stamp, rgba)
     marker.scale.x = width
-    marker.color = rgba
     vertices: List[Point] = [Point(x=float(p[0]), y=float(p[1]), z=0.0) for p in points]
     if vertices:
         vertices.append(vertices[0])
@@ -145,18 +147,11 @@ def disc_marker(
     rgba: ColorRGBA,
     height: float = 0.5,
 ) -> Marker:
-    marker = Marker()
-    marker.header.frame_id = frame_id
-    marker.header.stamp = stamp
-    marker.ns = namespace
-    marker.id = marker_id
-    marker.type = Marker.CYLINDER
-    marker.action = Marker.ADD
+    """A CYLINDER standing on the ground at `center`."""
+    marker = _marker(Marker.CYLINDER, marker_id, namespace, frame_id, stamp, rgba)
     marker.pose.position.x = float(center[0])
     marker.pose.position.y = float(center[1])
     marker.pose.position.z = height / 2.0
-    marker.pose.orientation.w = 1.0
     marker.scale.x = marker.scale.y = 2.0 * float(radius)
     marker.scale.z = height
-    marker.color = rgba
     return marker
