@@ -259,3 +259,71 @@ def test_config_errors_name_the_key(tmp_path, capsys):
         cfg = TrainConfig.from_yaml(os.path.join("training", "configs", f"{name}.yaml"))
         assert cfg.d3qn.batch_size == {"paper": 1024, "cpu": 64}.get(name, 128)
         assert len(cfg.curriculum.stages) == (1 if name == "no_curriculum" else 5)
+
+
+def test_warm_start_takes_weights_and_replay_but_fresh_counters(tmp_path):
+    first = train(small_config(tmp_path / "first", total_steps=400), env_factory=fake_factory(),
+                  network_factory=TinyQ, progress=False)  # fmt: skip
+    folder = str(tmp_path / "first" / "checkpoints" / "step_0000000400")
+    # learning_starts 10**6: no update, so the weights must come back exactly as saved
+    cfg = small_config(tmp_path / "second", total_steps=40, init_from=folder,
+                       d3qn={"learning_starts": 10**6, "lr": 1e-4})  # fmt: skip
+    second = train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    for k, v in params(first.agent).items():
+        assert torch.equal(v, params(second.agent)[k])
+    assert second.updates == 0 and second.step == 40
+    assert second.agent.optimizer.param_groups[0]["lr"] == 1e-4
+    assert TrainConfig.from_yaml(tmp_path / "second" / "config.yaml").init_from == folder
+    # the replay came along: with learning_starts 0 a warm run can update at its first step
+    cfg = small_config(tmp_path / "third", total_steps=8, init_from=folder,
+                       d3qn={"learning_starts": 0, "batch_size": 256})  # fmt: skip
+    third = train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    assert third.updates == 4  # 8 steps / train_every 2, batches of 256 > the 8 new ones
+    with pytest.raises(TrainConfigError, match="not a checkpoint folder"):
+        train(small_config(tmp_path / "bad", init_from=str(tmp_path / "first")),
+              env_factory=fake_factory(), network_factory=TinyQ, progress=False)  # fmt: skip
+
+
+def test_validation_exports_the_best_network_and_survives_resume(tmp_path):
+    scores = iter([0.2, 0.6, 0.4, 0.7, 0.5, 0.9])  # one per validation, every 100 steps
+    seen = []
+
+    def validator(agent, cfg):
+        seen.append(params(agent))
+        value = next(scores)
+        return {"static": value, "moving": value / 2}
+
+    cfg = small_config(tmp_path / "run", eval_every=100)
+    with pytest.raises(KeyboardInterrupt):  # dies at step 320: validations at 100, 200, 300
+        train(cfg, env_factory=fake_factory(fail_at_call=80), network_factory=TinyQ,
+              progress=False, validator=validator)  # fmt: skip
+    best = torch.load(tmp_path / "run" / "model_best_fp16.pt", weights_only=False)
+    for k, v in seen[1].items():  # step 200 scored best (0.6, 0.3)
+        assert torch.equal(best[k], v.half())
+    # resume from the 200 checkpoint: the 300 row is cut, the best score (0.45) is restored
+    scores = iter([0.4, 0.5, 0.3, 0.45])  # steps 300, 400, 500, 600
+    train(cfg, resume=True, env_factory=fake_factory(), network_factory=TinyQ, progress=False,
+          validator=validator)  # fmt: skip
+    with open(tmp_path / "run" / "eval.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["step", "success_static", "success_moving", "mean", "best"]
+    assert [int(r[0]) for r in rows[1:]] == [100, 200, 300, 400, 500, 600]
+    assert [float(r[3]) for r in rows[1:]] == pytest.approx([0.15, 0.45, 0.3, 0.375, 0.225, 0.3375])
+    assert [r[4] for r in rows[1:]] == ["1", "1", "0", "0", "0", "0"]
+    for k, v in seen[1].items():  # nothing beat 0.45 after the resume either
+        assert torch.equal(best[k], v.half())
+
+
+def test_validation_on_the_real_test_sets(tmp_path):
+    from training.d3qn import D3QNAgent, D3QNConfig
+    from training.trainer import _validate
+
+    torch.manual_seed(0)
+    agent = D3QNAgent(D3QNConfig(num_threads=1))
+    cfg = small_config(tmp_path / "v", eval_episodes=2, eval_seed=7, env={"max_steps": 20})
+    rates = _validate(agent, cfg)
+    assert set(rates) == {"static", "moving"} and all(0.0 <= r <= 1.0 for r in rates.values())
+    assert rates == _validate(agent, cfg)  # fixed seeds, greedy: the same every time
+    assert agent.online.training  # back to training mode
+    with pytest.raises(TrainConfigError, match=r"eval_sets: unknown test set.*cluttered"):
+        small_config(tmp_path / "x", eval_sets=["cluttered"])

@@ -10,6 +10,22 @@ Run folder (``run_dir``)::
                            (optimizer, target net, counters, RNG states, curriculum, env,
                            current obs), replay.npz (the whole replay, ~0.73 GB at 2e5)
     model_final_fp16.pt    float16 export at the end of the run
+    eval.csv               greedy validation rows (with ``eval_every``)
+    model_best_fp16.pt     float16 export of the best validated network so far
+
+Warm start (``init_from``): a new run may begin from another run's checkpoint folder: its
+online and target weights, and (``init_replay``) its replay, whose open episodes are
+closed. The optimizer, counters and schedules start fresh from this run's config, so a
+fine-tuning run can lower the learning rate and epsilon. Its ``config.yaml`` names the
+folder it started from.
+
+Validation (``eval_every``): every ``eval_every`` env steps the online network is run
+greedily on ``eval_episodes`` fixed tasks per set in ``eval_sets`` (training.evaluate's test
+sets, seeds from ``eval_seed``: keep them apart from the test seeds). The mean success rate
+is logged; when it beats the best so far the network is exported as
+``model_best_fp16.pt``. Picking the shipped network on held-out tasks instead of the last
+checkpoint matters because greedy success moves by 20+ points from one checkpoint to the
+next late in a run.
 
 Resume: a checkpoint folder is written under a temp name, renamed, and only then named in
 ``latest``, so a kill at any moment leaves the previous checkpoint usable. ``resume=True``
@@ -89,6 +105,18 @@ class TrainConfig:
     """Episodes the logged success/collision/timeout rates and means are taken over."""
     keep_checkpoints: int = 2
     """Checkpoint folders kept (the newest ones)."""
+    init_from: Optional[str] = None
+    """Checkpoint folder (``.../checkpoints/step_N``) of another run to warm-start from."""
+    init_replay: bool = True
+    """With ``init_from``: also load that run's replay."""
+    eval_every: int = 0
+    """Env steps between greedy validations (0: none)."""
+    eval_episodes: int = 50
+    """Validation tasks per set."""
+    eval_seed: int = 50_000
+    """First validation seed (training.evaluate's test sets use 100000 on)."""
+    eval_sets: List[str] = field(default_factory=lambda: ["static", "moving"])
+    """training.evaluate test sets to validate on."""
 
     def __post_init__(self) -> None:
         if isinstance(self.d3qn, Mapping):
@@ -107,12 +135,28 @@ class TrainConfig:
             "log_every",
             "stats_window",
             "keep_checkpoints",
+            "eval_episodes",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise TrainConfigError(f"{name} must be a positive integer, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise TrainConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for name in ("seed", "eval_every", "eval_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise TrainConfigError(f"{name} must be a non-negative integer, got {value!r}")
+        if self.init_from is not None and not isinstance(self.init_from, str):
+            raise TrainConfigError(f"init_from must be a folder path, got {self.init_from!r}")
+        if not isinstance(self.init_replay, bool):
+            raise TrainConfigError(f"init_replay must be true or false, got {self.init_replay!r}")
+        from training.evaluate import TEST_SETS
+
+        if not isinstance(self.eval_sets, list) or not self.eval_sets:
+            raise TrainConfigError(f"eval_sets must be a non-empty list, got {self.eval_sets!r}")
+        unknown = sorted(set(map(str, self.eval_sets)) - set(TEST_SETS))
+        if unknown:
+            raise TrainConfigError(
+                f"eval_sets: unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}"
+            )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
@@ -228,12 +272,14 @@ def train(
     network_factory: Callable[[], torch.nn.Module] = default_network,
     total_steps: Optional[int] = None,
     progress: bool = True,
+    validator: Optional[Callable[[D3QNAgent, TrainConfig], Dict[str, float]]] = None,
 ) -> TrainResult:
     """Train (or, with ``resume``, go on training) the run that ``config`` describes.
 
     ``env_factory(num_envs, seed, **cfg.env)`` returns a VecNavEnv-like object (default:
     training.envs.make_vec_env). ``total_steps`` overrides the config's (e.g. to extend a
-    finished run with ``resume``).
+    finished run with ``resume``). ``validator(agent, cfg) -> {set: success rate}`` replaces
+    the greedy validation on training.evaluate's test sets (tests).
     """
     cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_yaml(config)
     if total_steps is not None:
@@ -296,11 +342,15 @@ def train(
             obs, _ = env.reset(seed=reseed)
             replay.end_episodes()
         _cut_csv(csv_path, step)
+        best_eval = float(state.get("best_eval", -math.inf))
     else:
+        if cfg.init_from is not None:
+            _warm_start(cfg, agent, replay)
         with open(os.path.join(run_dir, "config.yaml"), "w", encoding="utf-8") as f:
             yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
         env.set_curriculum(curriculum.params)
         obs, _ = env.reset(seed=cfg.seed)
+        best_eval = -math.inf
 
     from torch.utils.tensorboard import SummaryWriter
 
@@ -346,6 +396,7 @@ def train(
             "episode_stats": list(episodes),
             "env": env.state_dict() if hasattr(env, "state_dict") else None,
             "obs": {k: np.array(v) for k, v in obs.items()},
+            "best_eval": best_eval,
         }
         buffer = io.BytesIO()
         torch.save(state, buffer)
@@ -398,6 +449,34 @@ def train(
             values.clear()
         last_log = (step, agent.updates, now)
 
+    eval_path = os.path.join(run_dir, "eval.csv")
+    if latest is not None:
+        _cut_eval_csv(eval_path, step)
+
+    def validate() -> None:
+        nonlocal best_eval
+        rates = (validator or _validate)(agent, cfg)
+        score = float(np.mean(list(rates.values())))
+        improved = score > best_eval
+        if improved:
+            best_eval = score
+            meta = {"step": step, "updates": agent.updates, "seed": cfg.seed,
+                    "stage": curriculum.stage, "validation_success": rates}  # fmt: skip
+            _export_model(
+                os.path.join(run_dir, "model_best_fp16.pt"), agent, cfg, env, meta, "float16"
+            )
+        new_file = not os.path.exists(eval_path)
+        with open(eval_path, "a", newline="", encoding="utf-8") as f:
+            eval_writer = csv.writer(f)
+            if new_file:
+                eval_writer.writerow(["step", *[f"success_{k}" for k in rates], "mean", "best"])
+            eval_writer.writerow([step, *rates.values(), score, int(improved)])
+        for key, value in rates.items():
+            writer.add_scalar(f"eval/success_{key}", value, step)
+        if bar is not None:
+            summary = ", ".join(f"{k} {v:.2f}" for k, v in rates.items())
+            bar.write(f"validation at step {step}: {summary}" + (" (best)" if improved else ""))
+
     try:
         while step < cfg.total_steps:
             epsilon = epsilon_at(step, d)
@@ -437,6 +516,8 @@ def train(
 
             if step // cfg.log_every > (step - cfg.num_envs) // cfg.log_every:
                 log_row()
+            if cfg.eval_every and step // cfg.eval_every > (step - cfg.num_envs) // cfg.eval_every:
+                validate()  # before the checkpoint, so a resumed run has its best score
             if step // cfg.checkpoint_every > (step - cfg.num_envs) // cfg.checkpoint_every:
                 checkpoint()
             if bar is not None:
@@ -460,6 +541,62 @@ def train(
         if hasattr(env, "close"):
             env.close()
     return TrainResult(agent, step, agent.updates, episodes_done, curriculum.stage, rows, losses)
+
+
+def _warm_start(cfg: TrainConfig, agent: D3QNAgent, replay: PrioritizedReplay) -> None:
+    """Weights (and replay) of another run's checkpoint folder; see the module docstring."""
+    folder = cfg.init_from
+    state_path = os.path.join(folder, "state.pt")
+    if not os.path.isfile(state_path):
+        raise TrainConfigError(
+            f"init_from: {folder!r} is not a checkpoint folder (no state.pt; give "
+            "<run_dir>/checkpoints/step_N)"
+        )
+    state = torch.load(state_path, weights_only=False)
+    try:
+        agent.online.load_state_dict(state["agent"]["online"])
+        agent.target.load_state_dict(state["agent"]["target"])
+    except RuntimeError as exc:
+        raise TrainConfigError(f"init_from {folder!r}: network does not match: {exc}") from None
+    if cfg.init_replay:
+        replay_path = os.path.join(folder, "replay.npz")
+        if not os.path.isfile(replay_path):
+            raise TrainConfigError(f"init_from {folder!r} has no replay.npz (init_replay: false?)")
+        replay.load(replay_path)
+        replay.end_episodes()
+
+
+def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
+    """Greedy success rate of the online network per validation set (fixed seeds)."""
+    from training.evaluate import make_env, run_episodes
+
+    def act(env: Any, obs: Mapping[str, np.ndarray]):
+        q = agent.q_values(obs["maps"][None].astype(np.float32), obs["vector"][None])
+        return "action", int(np.argmax(q[0]))
+
+    seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
+    agent.online.eval()
+    rates = {}
+    for name in cfg.eval_sets:
+        env = make_env(name, 0.0, cfg.env)
+        try:
+            records = run_episodes(env, act, seeds)
+        finally:
+            env.close()
+        rates[name] = float(np.mean([r["success"] for r in records]))
+    agent.online.train()
+    return rates
+
+
+def _cut_eval_csv(path: str, step: int) -> None:
+    if not os.path.exists(path):
+        return
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [r for r in rows[1:] if int(r[0]) <= step]
+    out = io.StringIO()
+    csv.writer(out).writerows(kept)
+    _atomic_write_bytes(path, out.getvalue().encode("utf-8"))
 
 
 def _replay_shape(env: Any) -> Dict[str, int]:
