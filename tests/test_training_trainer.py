@@ -257,7 +257,7 @@ def test_config_errors_name_the_key(tmp_path, capsys):
     assert "unknown d3qn key(s): gama" in capsys.readouterr().err
     for name in ("paper", "cpu", "no_curriculum"):
         cfg = TrainConfig.from_yaml(os.path.join("training", "configs", f"{name}.yaml"))
-        assert cfg.d3qn.batch_size == {"paper": 1024, "cpu": 64}.get(name, 128)
+        assert cfg.d3qn.batch_size == {"paper": 1024}.get(name, 64)
         assert len(cfg.curriculum.stages) == (1 if name == "no_curriculum" else 5)
 
 

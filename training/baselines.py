@@ -7,7 +7,8 @@
 
 Both return continuous (v, w) within the policy's limits (0..0.6 m/s, |w| <= 0.9 rad/s) and
 see only what the robot sees: the scan or the costmap, the pose, and the local goal on the
-global path. No learning, no ground truth.
+global path. No learning, no ground truth. They drive either transport: `InProcessNavEnv`
+and `training.ros_env.RosBridgeNavEnv` both offer `last_scan()`, `costmap_view()` and `path`.
 """
 
 from __future__ import annotations
@@ -20,7 +21,18 @@ import numpy as np
 
 from drl_local_planner.observation import local_goal
 
-__all__ = ["DWAConfig", "DWAPlanner", "VFHConfig", "VFHPlanner"]
+__all__ = ["DWAConfig", "DWAPlanner", "VFHConfig", "VFHPlanner", "robot_state"]
+
+
+def robot_state(env) -> Tuple[Tuple[float, float, float], Tuple[float, float]]:
+    """(pose, (v, w)) of the env's robot at the current step.
+
+    The ROS env reports them from the sim's step answer and odometry (`robot_pose()`,
+    `robot_velocity()`); the in-process env has its simulator at hand.
+    """
+    if hasattr(env, "robot_pose"):
+        return tuple(env.robot_pose()), tuple(env.robot_velocity())
+    return tuple(env.sim.robot_pose()), tuple(env.sim.robot_velocity())
 
 
 @dataclass
@@ -93,9 +105,9 @@ class VFHPlanner:
         return float(v), w
 
     def act(self, env) -> Tuple[float, float]:
-        """(v, w) for an InProcessNavEnv's current state."""
+        """(v, w) for the env's current state (either transport)."""
         scan = env.last_scan()
-        pose = env.sim.robot_pose()
+        pose, _ = robot_state(env)
         goal = local_goal(env.path, pose, self.cfg.lookahead)
         laser_yaw = scan.laser_pose[2] - pose[2]
         return self.command(scan, goal, laser_yaw)
@@ -185,6 +197,6 @@ class DWAPlanner:
 
     def act(self, env) -> Tuple[float, float]:
         grid, resolution, origin = env.costmap_view()
-        pose = env.sim.robot_pose()
+        pose, velocity = robot_state(env)
         goal = local_goal(env.path, pose, self.cfg.lookahead)
-        return self.command(grid, resolution, origin, pose, env.sim.robot_velocity(), goal)
+        return self.command(grid, resolution, origin, pose, velocity, goal)

@@ -11,21 +11,36 @@ Methods: the model (greedy D3QN, any checkpoint), `vfh` and `dwa` (training.base
 Metrics (the paper's four, plus two): E_r (mean episode return), success rate, reach steps
 (mean steps of successful episodes), mean |delta w| per step (rad/s), collision rate,
 timeout rate. `--noise 0,0.1,0.2,0.3` adds the laser-noise sweep (Fig. 6) and a PNG.
+
+Transports (`--transport`): `inprocess` (default) steps the simulator and costmap cores in
+this process (training.envs.InProcessNavEnv); `ros` runs every method through the ROS graph
+(training.ros_env.RosBridgeNavEnv: a lock-step sim_node and a costmap_node per test set,
+started here, on the master given by `--master-uri` or on a private rosmaster started and
+stopped here). Same seeds, same tasks; every node stops on exit and on Ctrl-C. Needs the
+catkin workspace sourced (`source catkin_ws/devel/setup.bash`). The ppo baseline is
+in-process only (it reads the simulator directly).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import shutil
+import signal
+import subprocess
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
 from training.baselines import DWAPlanner, VFHPlanner
-from training.envs import InProcessNavEnv, NavEnvConfig
+from training.envs import InProcessNavEnv, NavEnvBase, NavEnvConfig
+
+TRANSPORTS = ("inprocess", "ros")
 
 TEST_SETS = {
     "static": {
@@ -55,10 +70,15 @@ class Metrics:
     collision_rate: float
     timeout_rate: float
     noise_std: float = 0.0
+    transport: str = "inprocess"
 
 
 def summarize(
-    method: str, test_set: str, episodes: List[Dict[str, float]], noise_std: float = 0.0
+    method: str,
+    test_set: str,
+    episodes: List[Dict[str, float]],
+    noise_std: float = 0.0,
+    transport: str = "inprocess",
 ) -> Metrics:
     """Pure: per-episode records -> the table row."""
     if not episodes:
@@ -78,6 +98,7 @@ def summarize(
         collision_rate=float(np.mean([e["collision"] for e in episodes])),
         timeout_rate=float(np.mean([e["timeout"] for e in episodes])),
         noise_std=noise_std,
+        transport=transport,
     )
 
 
@@ -89,7 +110,7 @@ def mean_abs_delta_w(ws: List[float]) -> float:
 
 
 def run_episodes(
-    env: InProcessNavEnv, act: Callable, seeds: List[int], progress: bool = False
+    env: NavEnvBase, act: Callable, seeds: List[int], progress: bool = False
 ) -> List[Dict[str, float]]:
     """`act(env, obs) -> ("action", index) | ("velocity", (v, w))` for each step."""
     from tqdm import tqdm
@@ -144,12 +165,42 @@ def baseline_actor(planner) -> Callable:
     return act
 
 
-def make_env(test_set: str, noise_std: float, env_overrides: Optional[Dict] = None):
+def make_env(
+    test_set: str,
+    noise_std: float,
+    env_overrides: Optional[Dict] = None,
+    transport: str = "inprocess",
+    namespace: str = "/eval",
+    log_dir: Optional[Path] = None,
+):
+    """The test set's env. `transport="ros"` starts its sim_node + costmap_node in `namespace`
+    on the current master (see `training.ros_env.ros_master`); close() stops them."""
     sim = {"generate": True, **TEST_SETS[test_set]}
     if noise_std > 0:
         sim["lidar_noise_std"] = noise_std
     cfg = NavEnvConfig.from_dict({**(env_overrides or {}), "sim": sim})
-    return InProcessNavEnv(cfg)
+    if transport == "inprocess":
+        return InProcessNavEnv(cfg)
+    if transport == "ros":
+        from training.ros_env import RosBridgeNavEnv
+
+        return RosBridgeNavEnv(namespace, cfg, start_world=True, log_dir=log_dir)
+    raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
+
+
+@contextlib.contextmanager
+def _transport_context(
+    transport: str, master_uri: Optional[str], log_dir: Optional[Path], progress: bool
+) -> Iterator[None]:
+    if transport != "ros":
+        yield
+        return
+    from training.ros_env import ros_master
+
+    with ros_master(master_uri, log_dir) as uri:
+        if progress:
+            print(f"ROS master: {uri}{' (given)' if master_uri else ' (private)'}", flush=True)
+        yield
 
 
 def evaluate(
@@ -159,17 +210,39 @@ def evaluate(
     seed: int,
     noise_levels: List[float],
     progress: bool = True,
+    transport: str = "inprocess",
+    master_uri: Optional[str] = None,
+    log_dir: Optional[Path] = None,
+    records: Optional[Dict[Tuple[str, str, float], List[Dict[str, float]]]] = None,
 ) -> List[Metrics]:
+    """Every method on the same seeded tasks of every test set and noise level.
+
+    `transport="ros"`: through the ROS graph, on the master at `master_uri` or on a private
+    one started and stopped here; each (test set, noise) gets its own sim_node and
+    costmap_node, stopped when it is done, on errors and on Ctrl-C. `records`, if given,
+    receives each row's per-episode records under (method, test set, noise), in seed order,
+    for paired per-task comparisons.
+    """
+    if transport not in TRANSPORTS:
+        raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
     rows = []
     seeds = list(range(seed, seed + episodes))
-    for test_set in test_sets:
-        for noise in noise_levels:
-            env = make_env(test_set, noise)
-            for name, act in methods.items():
-                records = run_episodes(env, act, seeds, progress)
-                rows.append(summarize(name, test_set, records, noise))
-                if progress:
-                    print(format_row(rows[-1]), flush=True)
+    with _transport_context(transport, master_uri, log_dir, progress):
+        for test_set in test_sets:
+            for i, noise in enumerate(noise_levels):
+                # A namespace of its own per world, so that a given master may hold others.
+                namespace = f"/eval_{os.getpid()}_{test_set}_{i}"
+                env = make_env(test_set, noise, None, transport, namespace, log_dir)
+                try:
+                    for name, act in methods.items():
+                        episode_records = run_episodes(env, act, seeds, progress)
+                        if records is not None:
+                            records[(name, test_set, noise)] = episode_records
+                        rows.append(summarize(name, test_set, episode_records, noise, transport))
+                        if progress:
+                            print(format_row(rows[-1]), flush=True)
+                finally:
+                    env.close()
     return rows
 
 
@@ -177,6 +250,16 @@ HEADER = (
     f"{'method':<12}{'set':<8}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
     f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'t/out':>7}"
 )
+
+_TRANSPORT_TITLES = {
+    "inprocess": "in-process env (training.envs.InProcessNavEnv)",
+    "ros": "ROS graph (training.ros_env.RosBridgeNavEnv: lock-step sim_node + costmap_node)",
+}
+
+
+def format_title(transport: str) -> str:
+    """The line above the table naming the transport the rows were measured through."""
+    return f"transport: {transport} - {_TRANSPORT_TITLES[transport]}"
 
 
 def format_row(m: Metrics) -> str:
@@ -212,6 +295,46 @@ def plot_noise(rows: List[Metrics], path: Path) -> None:
     plt.close(fig)
 
 
+def _ros_problem() -> Optional[str]:
+    """Why the ROS transport cannot start here, or None."""
+    hint = "source catkin_ws/devel/setup.bash (after `make setup`)"
+    for tool in ("rosmaster", "rosrun", "rospack"):
+        if shutil.which(tool) is None:
+            return f"{tool} not found: {hint}"
+    for package in ("box2d_sim", "drl_local_planner"):
+        found = subprocess.run(
+            ["rospack", "find", package], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        if found.returncode != 0:
+            return f"ROS package {package} not found: {hint}"
+    return None
+
+
+class _Terminated(BaseException):
+    """SIGTERM / SIGHUP, raised in the main thread so that cleanup runs as for Ctrl-C.
+
+    A BaseException, like KeyboardInterrupt: rospy turns an Exception raised inside a
+    service call into a ServiceException, which would hide the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _terminate_as_exception() -> Iterator[None]:
+    def raise_terminated(signum, _frame):
+        raise _Terminated(signum)
+
+    signals = [signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])
+    previous = {sig: signal.signal(sig, raise_terminated) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m training.evaluate",
@@ -230,6 +353,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--ppo-model", help="PPO checkpoint (training.ppo) for the ppo baseline")
     parser.add_argument("--noise", default="0", help="comma list of laser noise std [m]")
     parser.add_argument("--backend", default="torch", choices=["torch", "numpy"])
+    parser.add_argument(
+        "--transport",
+        default="inprocess",
+        choices=TRANSPORTS,
+        help="inprocess: the cores in this process (default); ros: through the ROS graph",
+    )
+    parser.add_argument(
+        "--master-uri",
+        help="with --transport ros: use this running ROS master (default: a private one)",
+    )
     parser.add_argument("--json", type=Path, help="write the table as JSON")
     parser.add_argument("--png", type=Path, help="noise-sweep plot (with several --noise)")
     args = parser.parse_args(argv)
@@ -245,6 +378,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     baselines = [b for b in args.baselines.split(",") if b and b != "none"]
     if args.ppo_model and "ppo" not in baselines:
         parser.error("--ppo-model given but ppo is not in --baselines")
+    if args.master_uri and args.transport != "ros":
+        parser.error("--master-uri is for --transport ros")
+    if args.transport == "ros":
+        if "ppo" in baselines:
+            parser.error("the ppo baseline reads the simulator directly: --transport inprocess")
+        problem = _ros_problem()
+        if problem:
+            parser.error(f"--transport ros: {problem}")
     for name in baselines:
         if name not in ("vfh", "dwa", "ppo"):
             parser.error(f"unknown baseline {name!r} (vfh, dwa, ppo)")
@@ -259,9 +400,27 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not methods:
         parser.error("nothing to evaluate: give a MODEL or baselines")
     noise = [float(x) for x in args.noise.split(",")]
+    print(format_title(args.transport))
     print(HEADER)
-    rows = evaluate(methods, sets, args.episodes, args.seed, noise)
-    print("\n" + HEADER)
+    try:
+        with _terminate_as_exception():
+            rows = evaluate(
+                methods,
+                sets,
+                args.episodes,
+                args.seed,
+                noise,
+                transport=args.transport,
+                master_uri=args.master_uri,
+            )
+    except (KeyboardInterrupt, _Terminated) as exc:
+        # evaluate() has stopped every node and the master it started on its way out.
+        what = "Ctrl-C" if isinstance(exc, KeyboardInterrupt) else str(exc)
+        print(f"evaluate: interrupted ({what}); nothing left running", file=sys.stderr)
+        signum = signal.SIGINT if isinstance(exc, KeyboardInterrupt) else exc.signum
+        return 128 + int(signum)
+    print("\n" + format_title(args.transport))
+    print(HEADER)
     for row in rows:
         print(format_row(row))
     if args.json:

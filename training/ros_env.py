@@ -9,20 +9,28 @@ sim's ground truth, exactly as in `InProcessNavEnv`.
 
 The env starts the two nodes itself (`RosWorld.start`) or attaches to ones already running
 in `namespace` on the current master. rospy is initialised once per process
-(`ensure_rospy`); several envs in one process use several namespaces.
+(`ensure_rospy`); several envs in one process use several namespaces. `ros_master()` gives
+the env a master: the one at a given URI, or a private rosmaster it starts and stops.
+
+Classical baselines read the same things a robot's planner would: `last_scan()` (the step's
+LaserScan, placed with the laser's tf_static mount), `costmap_view()` (the step's costmap),
+`robot_pose()` and `robot_velocity()` (the step's odometry), as `InProcessNavEnv` offers them.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
+import signal
 import threading
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict
 
-__all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy"]
+__all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master"]
 
 
 def ensure_rospy(name: str = "ros_bridge_env"):
@@ -34,14 +42,96 @@ def ensure_rospy(name: str = "ros_bridge_env"):
 
 
 def _yaw(q) -> float:
-    import math
-
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def _pose_of(odom) -> Tuple[float, float, float]:
     p, q = odom.pose.pose.position, odom.pose.pose.orientation
     return (p.x, p.y, _yaw(q))
+
+
+@contextlib.contextmanager
+def _shielded() -> Iterator[None]:
+    """Ctrl-C / SIGTERM wait while the body runs: a second Ctrl-C must not cut a teardown
+    short and leave nodes running. Only the main thread can change signal handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: List[int] = []
+    signals = (signal.SIGINT, signal.SIGTERM)
+
+    def hold(signum, _frame):
+        pending.append(signum)
+
+    previous = {sig: signal.signal(sig, hold) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if pending:
+        signal.raise_signal(pending[0])
+
+
+@contextlib.contextmanager
+def ros_master(
+    uri: Optional[str] = None, log_dir: Optional[Path] = None, timeout: float = 20.0
+) -> Iterator[str]:
+    """A ROS master for `RosBridgeNavEnv`; yields its URI.
+
+    With `uri`, that master must answer. Without, a private `rosmaster --core` on a free port
+    is started (logs under `log_dir`) and stopped on exit, Ctrl-C included. This process's
+    ROS_MASTER_URI points at the master inside the block, so the nodes the env starts and
+    rospy use it. rospy can be initialised only once per process and keeps its master: once
+    it runs, only that master can be used.
+    """
+    import rosgraph
+    import rospy
+
+    from drl_local_planner.processes import ProcessGroup, free_port, wait_for_master
+
+    keys = ("ROS_MASTER_URI", "ROS_IP", "ROS_LOG_DIR")
+    saved = {key: os.environ.get(key) for key in keys}
+    if rospy.core.is_shutdown_requested() or rospy.core.is_shutdown():
+        raise RuntimeError("rospy was shut down in this process; it cannot start again")
+    if rospy.core.is_initialized():
+        # rospy read ROS_MASTER_URI at init_node; it talks to no other master.
+        current = rosgraph.get_master_uri()
+        if uri is not None and uri.rstrip("/") != current.rstrip("/"):
+            raise RuntimeError(
+                f"rospy already runs in this process on master {current}; cannot use {uri}"
+            )
+        uri = current
+    group: Optional[ProcessGroup] = None
+    try:
+        if uri is None:
+            log_dir = log_dir or Path("output") / "ros_env_logs"
+            uri = f"http://127.0.0.1:{free_port()}/"
+            env = dict(os.environ, ROS_MASTER_URI=uri, ROS_LOG_DIR=str(log_dir / "ros_logs"))
+            if not env.get("ROS_IP") and not env.get("ROS_HOSTNAME"):
+                env["ROS_IP"] = "127.0.0.1"  # a private master: everything on loopback
+            group = ProcessGroup(log_dir, env)
+            port = uri.rsplit(":", 1)[1].strip("/")
+            master = group.start("rosmaster", ["rosmaster", "--core", "-p", port])
+            wait_for_master(uri, master, timeout)
+            os.environ.update({key: env[key] for key in keys if key in env})
+        else:
+            wait_for_master(uri, None, min(timeout, 3.0))
+            os.environ["ROS_MASTER_URI"] = uri
+        yield uri
+    finally:
+        if group is not None:
+            with _shielded():
+                if rospy.core.is_initialized():
+                    # rospy was started on this master (it was not running before): let it
+                    # unregister while the master still answers.
+                    rospy.signal_shutdown("the evaluation's ROS master is stopping")
+                group.stop_all()
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 class RosWorld:
@@ -74,7 +164,17 @@ class RosWorld:
         )
 
     def stop(self) -> None:
-        self.group.stop_all()
+        with _shielded():
+            self.group.stop_all()
+
+    def check_alive(self) -> None:
+        """RuntimeError with the log tail of a node that has exited."""
+        dead = self.group.dead()
+        if dead:
+            p = dead[0]
+            raise RuntimeError(
+                f"{p.name} exited with code {p.returncode()}; log {p.log_path}:\n{p.log_tail()}"
+            )
 
 
 def _rosparam(value: Any) -> str:
@@ -132,13 +232,24 @@ class RosBridgeNavEnv(NavEnvBase):
             self.world = RosWorld(
                 self.namespace, dict(self.cfg.sim), dict(self.cfg.costmap), log_dir
             )
-        self._connect()
+        self._stamp_ns: Optional[int] = None
+        self._pose: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._velocity: Tuple[float, float] = (0.0, 0.0)
+        self._grid_now = None
+        try:
+            self._connect()
+        except BaseException:
+            # Nodes started for this env must not outlive a failed (or interrupted) start.
+            self.close()
+            raise
 
     # --- ROS plumbing -------------------------------------------------------------------------
 
     def _connect(self) -> None:
         from map_msgs.msg import OccupancyGridUpdate
         from nav_msgs.msg import OccupancyGrid, Odometry
+        from sensor_msgs.msg import LaserScan
+        from tf2_msgs.msg import TFMessage
 
         from box2d_sim.srv import Reset, Step
         from drl_local_planner import ros_grid
@@ -147,12 +258,10 @@ class RosBridgeNavEnv(NavEnvBase):
         rospy = ensure_rospy()
         ns = self.namespace
         deadline = time.monotonic() + 60.0
-        for name in (f"{ns}/sim/reset", f"{ns}/sim/step"):
-            remaining = max(0.1, deadline - time.monotonic())
-            rospy.wait_for_service(name, timeout=remaining)
+        for name in (f"{ns}/sim/reset", f"{ns}/sim/step", f"{ns}/costmap/clear_costmaps"):
+            self._wait_for_service(rospy, name, deadline)
         from std_srvs.srv import Empty
 
-        rospy.wait_for_service(f"{ns}/costmap/clear_costmaps", timeout=60.0)
         self._clear_srv = rospy.ServiceProxy(f"{ns}/costmap/clear_costmaps", Empty, persistent=True)
         self._reset_srv = rospy.ServiceProxy(f"{ns}/sim/reset", Reset, persistent=True)
         self._step_srv = rospy.ServiceProxy(f"{ns}/sim/step", Step, persistent=True)
@@ -160,8 +269,11 @@ class RosBridgeNavEnv(NavEnvBase):
         self._grid = None
         self._grids = _Latest()
         self._odoms = _Latest()
+        self._scans = _Latest()
         self._maps: List = []
         self._map_cond = threading.Condition()
+        self._mounts: Dict[str, Tuple[float, float, float]] = {}
+        self._mount_cond = threading.Condition()
         big = 2**24
         topic = f"{ns}/move_base/local_costmap/costmap"
         self._subs = [
@@ -180,11 +292,30 @@ class RosBridgeNavEnv(NavEnvBase):
                 f"{ns}/odom", Odometry, self._on_odom, queue_size=10, tcp_nodelay=True
             ),
             rospy.Subscriber(f"{ns}/map", OccupancyGrid, self._on_map, queue_size=2, buff_size=big),
+            rospy.Subscriber(
+                f"{ns}/scan", LaserScan, self._on_scan, queue_size=10, tcp_nodelay=True
+            ),
+            rospy.Subscriber(f"{ns}/tf_static", TFMessage, self._on_tf_static, queue_size=10),
         ]
         while not all(s.get_num_connections() for s in self._subs):
+            if self.world is not None:
+                self.world.check_alive()
             if time.monotonic() > deadline:
                 raise TimeoutError(f"sim/costmap topics in {ns} did not connect")
             time.sleep(0.05)
+
+    def _wait_for_service(self, rospy, name: str, deadline: float) -> None:
+        # In short slices, so that a node that died at start is reported at once, with its log,
+        # rather than after the whole deadline.
+        while True:
+            try:
+                rospy.wait_for_service(name, timeout=1.0)
+                return
+            except rospy.ROSException:
+                if self.world is not None:
+                    self.world.check_alive()
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"service {name} did not come up") from None
 
     def _on_grid(self, msg) -> None:
         try:
@@ -214,6 +345,16 @@ class RosBridgeNavEnv(NavEnvBase):
             self._maps.append(msg)
             self._map_cond.notify_all()
 
+    def _on_scan(self, msg) -> None:
+        self._scans.put(msg.header.stamp.to_nsec(), msg)
+
+    def _on_tf_static(self, msg) -> None:
+        with self._mount_cond:
+            for t in msg.transforms:
+                tr = t.transform.translation
+                self._mounts[t.child_frame_id] = (tr.x, tr.y, _yaw(t.transform.rotation))
+            self._mount_cond.notify_all()
+
     # --- gym API ----------------------------------------------------------------------------
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
@@ -224,6 +365,7 @@ class RosBridgeNavEnv(NavEnvBase):
             maps_before = len(self._maps)
         self._grids.clear()
         self._odoms.clear()
+        self._scans.clear()
         with self._grid_lock:
             self._grid = None
         # A new episode is a new world: the costmap forgets the old one first (the in-process
@@ -257,6 +399,7 @@ class RosBridgeNavEnv(NavEnvBase):
         )
         self.builder.reset()
         obs, _ = self._observe(stamp_ns)
+        self._pose = pose
         self.task.start(pose[:2], goal)
         info = {
             "episode_seed": episode_seed,
@@ -275,6 +418,7 @@ class RosBridgeNavEnv(NavEnvBase):
         observation = self.builder.build(
             grid.data, grid.resolution, grid.origin, pose, self.path, velocity
         )
+        self._stamp_ns, self._grid_now, self._velocity = stamp_ns, grid, velocity
         return observation, pose
 
     def step_velocity(self, v: float, w: float):
@@ -287,9 +431,60 @@ class RosBridgeNavEnv(NavEnvBase):
             raise RuntimeError(f"sim step refused: {answer.message}")
         obs, _ = self._observe(answer.stamp.to_nsec())
         pose = (answer.pose.x, answer.pose.y, answer.pose.theta)
+        # The step's ground-truth Pose2D carries the yaw exactly (odometry as a quaternion).
+        self._pose = pose
         reward, terminated, truncated, facts = self.task.step(pose[:2], bool(answer.collision))
         info = dict(facts, pose=pose, goal=self.task.goal, hit=sorted(answer.hit))
         return obs_dict(obs), reward, terminated, truncated, info
+
+    # --- what classical baselines read (as InProcessNavEnv offers it) ------------------------
+
+    def robot_pose(self) -> Tuple[float, float, float]:
+        """The robot's pose at the current step (map frame)."""
+        return self._pose
+
+    def robot_velocity(self) -> Tuple[float, float]:
+        """(v, w) from the current step's odometry."""
+        return self._velocity
+
+    def costmap_view(self):
+        """(OccupancyGrid values, resolution, origin) of the costmap the current step made."""
+        grid = self._grid_now
+        if grid is None:
+            raise RuntimeError("no costmap yet: reset() first")
+        return grid.data, grid.resolution, grid.origin
+
+    def last_scan(self):
+        """The current step's scan as a `LaserReading` (ranges, angles, laser pose in the map).
+
+        The scan stamped with the step's time: the costmap of every step is built from it,
+        so the sim's lidar must scan at the end of each control period (the shipped model
+        does, at 5 Hz for 0.2 s). The laser pose is the step's robot pose composed with the
+        laser's mount from tf_static, as the sim places it.
+        """
+        from box2d_sim.plugins import LaserReading
+
+        if self._stamp_ns is None:
+            raise RuntimeError("no scan yet: reset() first")
+        msg = self._scans.wait(self._stamp_ns, self.timeout, "scan")
+        scan = self._ros_grid.scan_from_msg(msg)
+        frame = msg.header.frame_id
+        with self._mount_cond:
+            if not self._mount_cond.wait_for(lambda: frame in self._mounts, timeout=self.timeout):
+                raise TimeoutError(f"no tf_static mount for frame {frame!r}")
+            ox, oy, oyaw = self._mounts[frame]
+        x, y, yaw = self._pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        return LaserReading(
+            stamp=self._stamp_ns * 1e-9,
+            frame=frame,
+            angle_min=scan.angle_min,
+            angle_increment=scan.angle_increment,
+            range_min=scan.range_min,
+            range_max=scan.range_max,
+            ranges=scan.ranges,
+            laser_pose=(x + c * ox - s * oy, y + s * ox + c * oy, yaw + oyaw),
+        )
 
     def close(self) -> None:
         for sub in getattr(self, "_subs", []):

@@ -9,7 +9,7 @@ log_every: 2000
 d3qn:
   lr: 0.0005
   gamma: 0.99
-  batch_size: 128
+  batch_size: 64
   replay_capacity: 200000
   learning_starts: 2000
   train_every: 8
