@@ -141,6 +141,32 @@ def test_with_the_real_network_the_command_is_an_action_of_the_table():
     assert tuple(decision.policy_command) in {tuple(a) for a in ACTIONS.as_array().tolist()}
 
 
+def test_the_optimised_torch_policy_gives_the_same_decisions_as_the_module():
+    """The node's policy (frozen trace, from a checkpoint) against the plain module, over a
+    drive through random costmaps: the same actions, commands and safety stops."""
+    import torch
+
+    from drl_local_planner.qnetwork import DuelingQNetwork
+
+    torch.manual_seed(1)
+    model = DuelingQNetwork(ArchitectureConfig()).eval()
+    optimised = QPolicy(model, backend="torch", optimize=True)
+    assert optimised.optimized
+    cores = [core_with(optimised), core_with(QPolicy(model, backend="torch"))]
+    rng = np.random.default_rng(3)
+    path = straight_path((0.0, 0.0), (4.0, 1.0))
+    for k in range(15):
+        grid = np.where(rng.random((60, 60)) < 0.05, 100, 0).astype(np.int8)
+        pose = (0.1 * k, 0.02 * k, 0.1 * math.sin(k))
+        stamps = {"costmap": 10.0 + 0.2 * k, "odom": 10.0 + 0.2 * k, "plan": 10.0}
+        a, b = (
+            core.decide(grid, 0.1, (-3.0, -3.0), pose, path, (0.3, 0.1), 10.05 + 0.2 * k, stamps)
+            for core in cores
+        )
+        assert np.abs(a.q_values - b.q_values).max() < 1e-5
+        assert (a.action, a.command, a.reasons) == (b.action, b.command, b.reasons)
+
+
 def test_goal_monitor_success_patience_and_time_limit():
     monitor = GoalMonitor((5.0, 0.0), 0.0, xy_tolerance=0.2, patience=3.0, time_limit=100.0)
     assert monitor.update(0.0, (0.0, 0.0)) == GoalStatus.ACTIVE

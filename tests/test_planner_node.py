@@ -232,6 +232,39 @@ def test_commands_are_finite_and_within_limits_while_driving(planner):
         assert 0.0 <= cmd.linear.x <= 0.6 + 1e-9 and abs(cmd.angular.z) <= 0.9 + 1e-9
 
 
+def test_an_unchanged_plan_is_sent_once_and_visualisation_goes_to_subscribers(
+    planner, rospy_client
+):
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+
+    robot, client, process = planner
+    plans, local_goals = [], []
+    subs = [
+        rospy_client.Subscriber(f"{robot.ns}/planner/global_plan", Path, plans.append),
+        rospy_client.Subscriber(f"{robot.ns}/planner/local_goal", PoseStamped, local_goals.append),
+    ]
+    try:
+        _wait_for(lambda: all(s.get_num_connections() for s in subs), 10.0, "connections")
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: local_goals, 20.0, "a local goal", process)
+        # Replanning runs every 2 s (~planner_frequency 0.5); the fake robot stands still, so
+        # every replan finds the same path, which the latched topic already holds.
+        time.sleep(3.0)
+        assert len(plans) == 1
+        assert [(p.pose.position.x, p.pose.position.y) for p in plans[0].poses][-1] == (
+            pytest.approx(5.0, abs=0.05),
+            pytest.approx(1.0, abs=0.05),
+        )
+        assert all(g.header.frame_id == "odom" for g in local_goals)
+        client.send_goal(_goal(4.0, 2.0))  # a new goal: its plan goes out
+        _wait_for(lambda: len(plans) == 2, 10.0, "the new goal's plan", process)
+        client.cancel_all_goals()
+    finally:
+        for sub in subs:
+            sub.unregister()
+
+
 def test_preemption_and_cancel_publish_zero(planner):
     robot, client, _ = _drive_goal(planner)
     client.cancel_all_goals()

@@ -356,6 +356,83 @@ def test_policy_decides_a_forced_action():
         assert QPolicy(model, backend=backend).decide(obs) == 17
 
 
+def test_loaded_torch_policy_runs_a_frozen_trace_with_the_modules_q_values(tmp_path):
+    _save(tmp_path / "m.pt", scaled_model(seed=4))
+    policy, *_ = QPolicy.from_checkpoint(tmp_path / "m.pt", backend="torch", num_threads=1)
+    assert policy.optimized
+    eager = QPolicy(policy.model, backend="torch")
+    assert not eager.optimized
+    maps, vector = random_inputs(20, seed=9)
+    for k in range(20):
+        obs = Observation(maps=maps[k], vector=vector[k])
+        q_frozen, q_eager = policy.q_values(obs), eager.q_values(obs)
+        assert q_frozen.dtype == np.float32 and q_frozen.shape == (28,)
+        assert np.abs(q_frozen - q_eager).max() < 1e-5
+        assert policy.decide(obs) == eager.decide(obs)
+
+
+def test_frozen_trace_is_used_only_for_the_shape_it_was_traced_for():
+    model = scaled_model()
+    policy = QPolicy(model, backend="torch", optimize=True)
+    frozen, calls = policy._frozen, []
+
+    def spy(maps, vector):
+        calls.append(tuple(maps.shape))
+        return frozen(maps, vector)
+
+    policy._frozen = spy
+    # The module also takes 64 x 64 maps (the same 8 x 8 after conv2); the 60 x 60 trace
+    # has the padding of 60 x 60 baked in, so such an input must go to the module.
+    maps, vector = random_inputs(1, size=64)
+    with torch.no_grad():
+        expected = model(torch.from_numpy(maps), torch.from_numpy(vector))[0].numpy()
+    got = policy.q_values(Observation(maps=maps[0], vector=vector[0]))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+    assert calls == []
+    maps, vector = random_inputs(1)
+    policy.q_values(Observation(maps=maps[0], vector=vector[0]))
+    assert calls == [(1, 3, 60, 60)]
+
+
+def test_a_trace_that_disagrees_with_the_module_is_not_used(monkeypatch):
+    real_freeze = torch.jit.freeze
+
+    def skewed_freeze(module, *args, **kwargs):
+        frozen = real_freeze(module, *args, **kwargs)
+        return lambda maps, vector: frozen(maps, vector) + 1e-4  # > the 1e-5 tolerance
+
+    monkeypatch.setattr(torch.jit, "freeze", skewed_freeze)
+    policy = QPolicy(scaled_model(), backend="torch", optimize=True)
+    assert not policy.optimized
+    monkeypatch.setattr(torch.jit, "freeze", real_freeze)
+    assert QPolicy(scaled_model(), backend="torch", optimize=True).optimized
+
+
+def _openblas_thread_count():
+    import ctypes
+
+    with open("/proc/self/maps") as maps:
+        paths = {line.split()[-1] for line in maps if "openblas" in line}
+    for path in sorted(paths):
+        lib = ctypes.CDLL(path)
+        for name in ("scipy_openblas_get_num_threads64_", "openblas_get_num_threads"):
+            getter = getattr(lib, name, None)
+            if getter is not None:
+                return getter()
+    return None
+
+
+def test_numpy_policy_sets_the_blas_thread_count():
+    model = scaled_model()
+    if _openblas_thread_count() is None:
+        pytest.skip("numpy is not linked against OpenBLAS here")
+    qnetwork.set_blas_threads(2)
+    QPolicy(model, backend="numpy")  # no num_threads: left as it is
+    assert _openblas_thread_count() == min(2, os.cpu_count() or 1)
+    QPolicy(model, backend="numpy", num_threads=1)
+    assert _openblas_thread_count() == 1
+
+
 def test_module_imports_without_torch():
     script = textwrap.dedent(
         """

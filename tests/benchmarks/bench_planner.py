@@ -3,7 +3,9 @@
 - costmap core, 360-beam scan in -> inflated 6 x 6 m grid at 0.1 m out   [p50 <= 2 ms]
 - global plan on a 20 x 20 m map at 0.05 m                                 [<= 100 ms]
 - planner_node compute per control cycle through ROS (inputs in hand -> cmd_vel published),
-  torch and numpy backends, with the age of the costmap each command used
+  torch and numpy backends, with the age of the costmap each command used. The node times
+  each cycle itself, from taking the latest costmap and odometry through the tf lookups,
+  `decide()` and the cmd_vel publish() call, and sends it on ~cycle_stats after cmd_vel
   [torch p50 <= 3 ms, p99 <= 10 ms; numpy p50 <= 10 ms; costmap age p99 < 0.2 s]
 """
 
@@ -137,6 +139,7 @@ def bench_planner_cycle(graph: RosGraph, rospy, backend: str, seconds: float = 2
         "cycles": compute["n"],
         "compute_p50_ms": compute["p50"],
         "compute_p99_ms": compute["p99"],
+        "compute_max_ms": compute["max"],
         "costmap_age_p50_s": age["p50"],
         "costmap_age_p99_s": age["p99"],
         "rate_hz": compute["n"] / seconds,

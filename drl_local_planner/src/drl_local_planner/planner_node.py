@@ -196,6 +196,11 @@ class PlannerNode:
 
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self._latest = rospy.Time(0)
+        # Last published global plan (frame, points): an unchanged replan is not sent again.
+        self._published_plan: Optional[Tuple[str, np.ndarray]] = None
+        # transform_path result for (plan, transform): with a fixed map -> odom it is reused.
+        self._local_plan: Optional[Tuple[np.ndarray, Tuple[float, float, float], np.ndarray]] = None
 
         self.cmd_pub = rospy.Publisher("cmd_vel", Twist, queue_size=1, tcp_nodelay=True)
         self.plan_pub = rospy.Publisher("~global_plan", Path, queue_size=1, latch=True)
@@ -301,9 +306,15 @@ class PlannerNode:
         self, target: str, source: str, timeout: float = 0.05
     ) -> Tuple[Tuple[float, float, float], float]:
         """((x, y, yaw) of `source` in `target`, stamp of the newest transform); tf2 errors."""
-        transform = self.tf_buffer.lookup_transform(
-            target, source, rospy.Time(0), rospy.Duration(timeout)
-        )
+        try:
+            # The usual case, the transform is there: ask the tf core once. lookup_transform
+            # would first poll can_transform, which answers the same at a multiple of the cost.
+            transform = self.tf_buffer.lookup_transform_core(target, source, self._latest)
+        except tf2_ros.TransformException:
+            # Not (yet) available: wait for it up to the timeout, as before.
+            transform = self.tf_buffer.lookup_transform(
+                target, source, self._latest, rospy.Duration(timeout)
+            )
         return transform_to_pose2d(transform), transform.header.stamp.to_sec()
 
     def _plan(self, goal_xy: Tuple[float, float]) -> np.ndarray:
@@ -368,6 +379,7 @@ class PlannerNode:
             rospy.logwarn("goal rejected: %s", err)
             self.server.set_aborted(result, f"goal rejected: {err}")
             return
+        self._published_plan = None  # a new goal always gets its plan published
         self._publish_path(path)
         self.core.reset()
         now = rospy.get_time()
@@ -474,7 +486,7 @@ class PlannerNode:
             self.core.stop(["tf too old"])
             self._publish_zero()
             return status, robot_global[:2]
-        path_local = transform_path(path_global, global_to_local)
+        path_local = self._plan_in(path_global, global_to_local)
         twist = odom.twist.twist
         decision = self.core.decide(
             grid.data,
@@ -486,19 +498,36 @@ class PlannerNode:
             now,
             stamps,
         )
-        if decision.reasons:
-            self._warn("safety", "command zeroed: " + "; ".join(decision.reasons))
         command = Twist()
         command.linear.x, command.angular.z = decision.command
         self.cmd_pub.publish(command)
+        # The command is out: everything below (logs, statistics, visualisation) comes after
+        # it and is not part of the measured compute time.
         compute_ms = 1e3 * (time.perf_counter() - t0)
+        if decision.reasons:
+            self._warn("safety", "command zeroed: " + "; ".join(decision.reasons))
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
         self._publish_debug(decision, grid.frame_id, robot_local)
         return status, robot_global[:2]
 
+    def _plan_in(self, path_global: np.ndarray, transform: Tuple[float, float, float]):
+        """The plan in the costmap frame; the last result again for the same plan and transform."""
+        cached = self._local_plan
+        if cached is not None and cached[0] is path_global and cached[1] == transform:
+            return cached[2]
+        path_local = transform_path(path_global, transform)
+        # Handed to the observation builder every cycle: read-only, so no one alters the copy.
+        path_local.flags.writeable = False
+        self._local_plan = (path_global, transform, path_local)
+        return path_local
+
     # --- visualisation ---------------------------------------------------------------------
 
     def _publish_path(self, path: np.ndarray) -> None:
+        last = self._published_plan
+        if last is not None and last[0] == self.cfg.global_frame and np.array_equal(last[1], path):
+            return  # latched: subscribers already hold this plan
+        self._published_plan = (self.cfg.global_frame, np.array(path, copy=True))
         msg = Path()
         msg.header.frame_id = self.cfg.global_frame
         msg.header.stamp = rospy.Time.now()
@@ -511,9 +540,15 @@ class PlannerNode:
         self.plan_pub.publish(msg)
 
     def _publish_debug(self, decision, frame: str, robot_pose) -> None:
+        # Each topic is built only for subscribers: nobody watching costs nothing.
+        want_goal = decision.local_goal is not None and self.local_goal_pub.get_num_connections()
+        want_image = decision.observation is not None and self.observation_pub.get_num_connections()
+        want_markers = self.markers_pub.get_num_connections()
+        if not (want_goal or want_image or want_markers):
+            return
         stamp = rospy.Time.now()
         x, y, yaw = robot_pose
-        if decision.local_goal is not None and self.local_goal_pub.get_num_connections():
+        if want_goal:
             gx, gy = decision.local_goal
             goal = PoseStamped()
             goal.header.frame_id, goal.header.stamp = frame, stamp
@@ -521,7 +556,7 @@ class PlannerNode:
             goal.pose.position.y = y + math.sin(yaw) * gx + math.cos(yaw) * gy
             goal.pose.orientation.w = 1.0
             self.local_goal_pub.publish(goal)
-        if decision.observation is not None and self.observation_pub.get_num_connections():
+        if want_image:
             pixels = observation_to_image(decision.observation)
             image = Image(
                 height=pixels.shape[0],
@@ -533,7 +568,7 @@ class PlannerNode:
             )
             image.header.stamp, image.header.frame_id = stamp, self.cfg.robot_base_frame
             self.observation_pub.publish(image)
-        if self.markers_pub.get_num_connections():
+        if want_markers:
             v, w = decision.command
             arrow = Marker(type=Marker.ARROW, action=Marker.ADD, ns="command", id=0)
             arrow.header.frame_id, arrow.header.stamp = self.cfg.robot_base_frame, stamp

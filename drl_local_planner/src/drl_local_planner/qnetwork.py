@@ -39,6 +39,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 import zipfile
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
@@ -64,6 +65,7 @@ __all__ = [
     "parameter_count",
     "same_padding",
     "save_checkpoint",
+    "set_blas_threads",
 ]
 
 ARCHITECTURE_NAME = "chen2020_dueling_dqn"
@@ -291,6 +293,53 @@ def _conv2d_same(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int) -> np
     cols = win.transpose(0, 2, 3, 1, 4, 5).reshape(bsz * ho * wo, c * k * k)
     out = cols @ w.reshape(w.shape[0], -1).T + b
     return out.reshape(bsz, ho, wo, w.shape[0]).transpose(0, 3, 1, 2)
+
+
+# Thread-count setters of the OpenBLAS builds numpy links: the scipy-openblas of the numpy
+# wheels (64-bit integer interface or not) and a system libopenblas (Debian's python3-numpy).
+_BLAS_THREAD_SETTERS = (
+    "scipy_openblas_set_num_threads64_",
+    "scipy_openblas_set_num_threads",
+    "openblas_set_num_threads64_",
+    "openblas_set_num_threads",
+)
+
+
+def set_blas_threads(num_threads: int) -> int:
+    """Set the thread count of every OpenBLAS loaded in this process; how many were set.
+
+    numpy has no API for it, and the OPENBLAS_NUM_THREADS variable only counts before numpy is
+    imported. Finds the libraries in /proc/self/maps (Linux); elsewhere, or with another BLAS,
+    nothing is changed and 0 is returned.
+    """
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = sorted(
+                {
+                    line.split(None, 5)[5].strip()
+                    for line in maps
+                    if "openblas" in line.lower() and len(line.split(None, 5)) == 6
+                }
+            )
+    except OSError:
+        return 0
+    count = 0
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_THREAD_SETTERS:
+            setter = getattr(lib, name, None)
+            if setter is not None:
+                setter.argtypes = [ctypes.c_int]
+                setter.restype = None
+                setter(int(num_threads))
+                count += 1
+                break
+    return count
 
 
 class NumpyQNetwork:
@@ -616,17 +665,37 @@ def export_npz(checkpoint_path: Union[str, os.PathLike], npz_path: Union[str, os
 class QPolicy:
     """``decide(observation) -> action index`` over either backend (greedy, no exploration).
 
-    ``num_threads`` calls ``torch.set_num_threads``, which is process-wide.
+    ``num_threads`` sets the threads of the backend's math library, process-wide:
+    ``torch.set_num_threads`` for torch, the OpenBLAS thread count for numpy (on a busy CPU a
+    second BLAS thread makes a forward pass several times slower, not faster).
+
+    ``optimize`` (torch): run a frozen TorchScript trace of the network for one observation,
+    kept only if it gives the module's own Q values (within ``OPTIMIZE_TOLERANCE``, same
+    greedy action) on probe inputs; otherwise the module runs. The trace is a copy: it does not
+    follow later changes to ``model``'s weights, which is why it is off for a model passed in
+    and on in :meth:`from_checkpoint`, where the policy owns the weights it loaded.
     """
 
-    def __init__(self, model: Any, backend: str = "torch", num_threads: Optional[int] = None):
+    OPTIMIZE_TOLERANCE = 1e-5
+
+    def __init__(
+        self,
+        model: Any,
+        backend: str = "torch",
+        num_threads: Optional[int] = None,
+        optimize: bool = False,
+    ):
         if backend not in ("torch", "numpy"):
             raise ValueError(f"backend must be 'torch' or 'numpy', got {backend!r}")
         self.backend = backend
+        self._frozen: Any = None
+        self._input_shape: Tuple[Tuple[int, ...], ...] = ()
         if backend == "numpy":
             if not isinstance(model, NumpyQNetwork):
                 model = NumpyQNetwork.from_state_dict(model.state_dict(), model.arch)
             self._torch = None
+            if num_threads is not None:
+                set_blas_threads(int(num_threads))
         else:
             self._torch = _torch()
             if isinstance(model, NumpyQNetwork):
@@ -638,6 +707,50 @@ class QPolicy:
                 self._torch.set_num_threads(int(num_threads))
         self.model = model
         self.arch: ArchitectureConfig = model.arch
+        if optimize and self._torch is not None:
+            self._frozen = self._freeze()
+
+    @property
+    def optimized(self) -> bool:
+        """True when the frozen TorchScript trace runs the network."""
+        return self._frozen is not None
+
+    def _freeze(self) -> Any:
+        """The frozen trace for (1, C, S, S) + (1, 4) inputs, or None if it differs."""
+        torch = self._torch
+        a = self.arch
+        shape = (1, a.in_channels, a.map_size, a.map_size)
+        rng = np.random.default_rng(0)
+        probes = [
+            (np.zeros(shape, np.float32), np.zeros((1, a.vector_dim), np.float32)),
+            (rng.random(shape, dtype=np.float32), rng.normal(size=(1, a.vector_dim))),
+            (rng.random(shape, dtype=np.float32), rng.normal(size=(1, a.vector_dim))),
+        ]
+        probes = [(torch.from_numpy(m), torch.from_numpy(v.astype(np.float32))) for m, v in probes]
+        try:
+            with torch.no_grad(), warnings.catch_warnings():
+                # The tracer warns that the 'same' padding becomes a constant: it is, for the
+                # one input shape the trace is used for (checked in q_values).
+                warnings.simplefilter("ignore")
+                frozen = torch.jit.freeze(
+                    torch.jit.trace(self.model, probes[0], check_trace=False).eval()
+                )
+            with torch.inference_mode():
+                # The first calls of a TorchScript function profile and optimise its graph:
+                # compare what it computes once that is done.
+                for maps, vector in probes:
+                    frozen(maps, vector)
+                for maps, vector in probes:
+                    expected = self.model(maps, vector)
+                    got = frozen(maps, vector)
+                    if float((got - expected).abs().max()) > self.OPTIMIZE_TOLERANCE or int(
+                        got.argmax()
+                    ) != int(expected.argmax()):
+                        return None
+        except Exception:  # any tracing failure just means: run the module itself
+            return None
+        self._input_shape = (shape, (1, a.vector_dim))
+        return frozen
 
     @classmethod
     def from_checkpoint(
@@ -651,7 +764,7 @@ class QPolicy:
         model, obs_cfg, actions, metadata = load_checkpoint(
             path, backend, expect_observation, expect_actions
         )
-        return cls(model, backend, num_threads), obs_cfg, actions, metadata
+        return cls(model, backend, num_threads, optimize=True), obs_cfg, actions, metadata
 
     def q_values(self, observation: Observation) -> np.ndarray:
         """float32 (n_actions,) for one observation. May hold NaN: the safety layer checks."""
@@ -660,8 +773,13 @@ class QPolicy:
         if self._torch is None:
             return self.model.q_values(maps, vector)[0]
         torch = self._torch
-        with torch.no_grad():
-            q = self.model(torch.from_numpy(maps), torch.from_numpy(vector))
+        # from_numpy shares the arrays' memory: no input copy to save by preallocating.
+        maps_t, vector_t = torch.from_numpy(maps), torch.from_numpy(vector)
+        with torch.inference_mode():
+            if self._frozen is not None and (maps.shape, vector.shape) == self._input_shape:
+                q = self._frozen(maps_t, vector_t)
+            else:
+                q = self.model(maps_t, vector_t)
         return q[0].numpy().astype(np.float32)
 
     def decide(self, observation: Observation) -> int:

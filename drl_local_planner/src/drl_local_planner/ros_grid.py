@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 from typing import AbstractSet, Any, Optional, Tuple
 
 import numpy as np
@@ -78,6 +79,14 @@ def _values(raw: Any, expected: int, what: str) -> np.ndarray:
     """int8 array from an int8[] field (rospy gives a tuple or list; bytes also accepted)."""
     if isinstance(raw, (bytes, bytearray, memoryview)):
         arr = np.frombuffer(raw, dtype=np.int8)
+    elif isinstance(raw, tuple) and len(raw) == expected:
+        # A deserialized int8[] is a tuple of ints: packing it back to bytes is ~3x faster
+        # than np.asarray over the Python ints. Anything struct refuses (a value outside
+        # -128..127, a non-integer) takes the general path below for its error message.
+        try:
+            arr = np.frombuffer(struct.pack(f"{expected}b", *raw), dtype=np.int8)
+        except struct.error:
+            return _values(list(raw), expected, what)
     else:
         try:
             arr = np.asarray(raw)

@@ -60,10 +60,14 @@ def _positive(value: Any, name: str, allow_zero: bool = False) -> float:
 
 def finite_guard(values: Any, name: str = "command") -> Optional[str]:
     """None if every value is a finite number, else the reason to stop."""
-    try:
-        arr = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        return f"{name} is not numeric"
+    arr = values if isinstance(values, np.ndarray) else None
+    if arr is None or arr.dtype.kind not in "fiub":
+        try:
+            arr = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            return f"{name} is not numeric"
+    # A numeric array is checked as it is: a float64 copy of a float32 observation (every
+    # cycle) would find the same non-finite values.
     if arr.size == 0:
         return f"{name} is empty"
     if not np.all(np.isfinite(arr)):
