@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drl_local_planner import costmap as costmap_module
 from drl_local_planner.costmap import (
     FREE_SPACE,
     INSCRIBED,
@@ -347,6 +348,68 @@ def test_diagonal_ray_marks_and_clears_bresenham_cells():
         assert cm.obstacles[30 + i, 30 + i] == FREE_SPACE
     assert cm.obstacles[37, 37] == LETHAL
     assert cm.obstacles[30, 31] == LETHAL  # off the line: untouched
+
+
+def _bresenham2d(dx: int, dy: int):
+    """costmap_2d's bresenham2D from (0, 0) to (dx, dy), the end cell included."""
+    adx, ady = abs(dx), abs(dy)
+    sx, sy = (dx > 0) - (dx < 0), (dy > 0) - (dy < 0)
+    major, minor = (adx, ady) if adx >= ady else (ady, adx)
+    error = major // 2
+    x = y = 0
+    cells = [(x, y)]
+    for _ in range(major):
+        error += minor
+        if adx >= ady:
+            x += sx
+            if error >= major:
+                y += sy
+                error -= major
+        else:
+            y += sy
+            if error >= major:
+                x += sx
+                error -= major
+        cells.append((x, y))
+    return cells
+
+
+def test_line_table_rows_are_costmap_2d_bresenham_lines():
+    reach, width = 7, 40
+    table = costmap_module._line_table(reach, width)
+    side = 2 * reach + 1
+    for dy in range(-reach, reach + 1):
+        for dx in range(-reach, reach + 1):
+            row = table[(dy + reach) * side + (dx + reach)]
+            expected = [y * width + x for x, y in _bresenham2d(dx, dy)]
+            assert row[: len(expected)].tolist() == expected
+            assert (row[len(expected) :] == 0).all()  # padding: the start cell again
+
+
+@pytest.mark.parametrize("table_reach", [None, 3])
+def test_rays_across_the_whole_window_clear_their_lines(table_reach):
+    # raytrace_range beyond the window: lines up to the window's diagonal are looked up; a
+    # table too short for a line (3: forced here) grows to fit it.
+    cm = centred_costmap(raytrace_range=20.0, obstacle_range=20.0)
+    if table_reach is not None:
+        cm._line_reach = table_reach
+    cm.obstacles[...] = LETHAL
+    cm.mark_and_clear(one_beam(np.inf, angle=math.pi / 4, range_max=20.0), (-2.95, -2.95, 0.0))
+    for i in range(60):
+        assert cm.obstacles[i, i] == FREE_SPACE
+    assert cm.obstacles[0, 1] == LETHAL
+
+
+def test_inflation_beyond_the_uint8_table_matches_brute_force():
+    # A 1.8 m radius at 0.1 m reaches k = 324 cells^2 > 255: the numpy lookup path.
+    res = 0.1
+    cm = LocalCostmap(
+        CostmapConfig(width_m=2.4, height_m=2.0, resolution=res, inflation_radius=1.8)
+    )
+    obstacles = random_obstacles(3, 20, 24, unknown=True)
+    cm.obstacles[...] = obstacles
+    expected = brute_force_costs(obstacles, res, 0.2, 1.8, 10.0)
+    assert (cm.compute_costs() == expected).all()
 
 
 def test_scan_angles_follow_sensor_yaw():

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drl_local_planner.global_planner import PlanningError, path_length, plan_path
+from drl_local_planner.global_planner import PlanningError, astar, path_length, plan_path
 
 RES = 0.1
 ORIGIN = (0.0, 0.0)
@@ -173,3 +173,30 @@ def test_property_open_map_bounds(sx, sy, gx, gy):
     # Cell-centre detours add at most a cell diagonal at each end.
     slack = 2 * math.sqrt(2) * RES
     assert straight - 1e-9 <= path_length(path) <= 1.083 * straight + slack
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_corridor_search_equals_search_on_the_masked_grid(seed):
+    # The corridor search runs on the corridor's bounding box only; path and tie-breaks must
+    # be those of the same search over the whole grid with the outside blocked.
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(20, 60, 2)
+    blocked = rng.random((h, w)) < 0.2
+    factor = 1.0 + rng.choice([0.0, 0.5, 3.0], size=(h, w))
+    allowed = np.zeros((h, w), dtype=bool)
+    r0, c0 = rng.integers(0, h // 2), rng.integers(0, w // 2)
+    allowed[r0 : r0 + rng.integers(5, h), c0 : c0 + rng.integers(5, w)] = True
+    allowed &= rng.random((h, w)) < 0.9
+    free = np.argwhere(allowed & ~blocked)
+    for _ in range(5):
+        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+        ours = astar(blocked, factor, (int(sx), int(sy)), (int(gx), int(gy)), allowed=allowed)
+        ref = astar(blocked | ~allowed, factor, (int(sx), int(sy)), (int(gx), int(gy)))
+        if ref is None:
+            assert ours is None
+        else:
+            np.testing.assert_array_equal(ours, ref)
+    outside = np.argwhere(~allowed)
+    if len(outside):
+        (oy, ox) = outside[0]
+        assert astar(blocked, factor, (int(ox), int(oy)), (int(gx), int(gy)), allowed) is None

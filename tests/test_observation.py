@@ -345,3 +345,21 @@ def test_observation_to_image():
         assert image[20, 30 + 60 * k] == 255
         assert image[30, 30 + 60 * k] == 128  # footprint 0.5
     assert image[0, 0] == 0
+
+
+def test_builder_sees_a_path_changed_in_place():
+    # The builder reuses a path's checks and geometry while its contents repeat; an array the
+    # caller edits in place is a new path.
+    builder = ObservationBuilder(ObservationConfig())
+    grid = np.zeros((60, 60), dtype=np.int8)
+    pose = (0.3, -0.2, 0.4)
+    path = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 2.0], [4.0, 2.5]])
+    first = builder.build(grid, 0.1, (-3.0, -3.0), pose, path, (0.0, 0.0))
+    np.testing.assert_array_equal(first.vector[:2], np.float32(local_goal(path, pose, 2.0)))
+    path[1:] += 1.0
+    second = builder.build(grid, 0.1, (-3.0, -3.0), pose, path, (0.0, 0.0))
+    np.testing.assert_array_equal(second.vector[:2], np.float32(local_goal(path, pose, 2.0)))
+    assert second.goal != first.goal
+    with pytest.raises(ObservationError):
+        path[2, 0] = np.nan
+        builder.build(grid, 0.1, (-3.0, -3.0), pose, path, (0.0, 0.0))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from box2d_sim.lidar import beam_angles, ray_circle_ranges, ray_segment_ranges
+from box2d_sim.lidar import beam_angles, front_facing, ray_circle_ranges, ray_segment_ranges
 from box2d_sim.plugins import Lidar, LidarConfig, PluginSpec, cast_rays_box2d
 from box2d_sim.world import CircleFootprint, PolygonFootprint, RobotModel, World
 
@@ -171,3 +171,48 @@ def test_vectorised_scan_agrees_with_box2d_raycast(seed):
     err = np.abs(ours[hit] - ref[hit])
     # Box2D works in float32; its error grows as 1 / cos(incidence) on grazing rays.
     assert np.all(err <= np.maximum(1e-5, 1e-6 / np.maximum(cos_inc, 1e-3))), err.max()
+
+
+def _unculled_ranges(world: World, reading) -> np.ndarray:
+    """The scan's ranges from every front-facing edge and every circle (nothing skipped)."""
+    robot = world.robots["robot"]
+    lidar = robot.get_plugin(Lidar)
+    lx, ly, lyaw = reading.laser_pose
+    angles = lidar._angles + lyaw
+    cos_a, sin_a = np.cos(angles), np.sin(angles)
+    geo = world.static_geometry()
+    starts, edges, normals = geo.starts, geo.edges, geo.normals
+    circles = [geo.circles, world.moving_circles()]
+    for other in world.robots.values():
+        if other is robot:
+            continue
+        circle, poly = other.footprint_world()
+        if circle is not None:
+            circles.append(circle[None, :])
+        else:
+            o_edges = np.roll(poly, -1, axis=0) - poly
+            starts = np.concatenate([starts, poly])
+            edges = np.concatenate([edges, o_edges])
+            normals = np.concatenate([normals, np.column_stack([o_edges[:, 1], -o_edges[:, 0]])])
+    visible = front_facing((lx, ly), starts, normals)
+    rmax = lidar.config.range_max
+    ranges = ray_segment_ranges((lx, ly), cos_a, sin_a, starts[visible], edges[visible], rmax)
+    allc = np.concatenate(circles)
+    ranges = np.minimum(
+        ranges, ray_circle_ranges((lx, ly), cos_a, sin_a, allc[:, :2], allc[:, 2], rmax)
+    )
+    hit = np.isfinite(ranges)
+    ranges[hit] = np.clip(ranges[hit], lidar.config.range_min, rmax)
+    return ranges.astype(np.float32)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_skipping_shapes_behind_the_laser_changes_no_range(seed):
+    # A 180-degree scan skips shapes wholly behind the laser: the ranges stay bit-identical.
+    world = _cluttered_world(seed)
+    robot = world.robots["robot"]
+    rng = np.random.default_rng(seed)
+    for _ in range(8):
+        robot.set_pose(*rng.uniform(-5, 5, 2), rng.uniform(-4, 4))
+        reading = robot.get_plugin(Lidar).scan()
+        np.testing.assert_array_equal(reading.ranges, _unculled_ranges(world, reading))

@@ -11,7 +11,7 @@ import pytest
 from box2d_sim.errors import ScenarioError
 from box2d_sim.loaders import load_model
 from box2d_sim.plugins import DiffDrive
-from box2d_sim.scenario import ScenarioConfig, generate_scenario
+from box2d_sim.scenario import ScenarioConfig, _pick_start_goal, generate_scenario
 from box2d_sim.world import World
 
 PKG = os.path.join(os.path.dirname(__file__), os.pardir, "box2d_sim")
@@ -108,3 +108,35 @@ def test_sample_start_goal_in_a_loaded_world():
 def test_impossible_settings_raise_scenario_error(kwargs, message):
     with pytest.raises(ScenarioError, match=message):
         generate_scenario(ScenarioConfig(**kwargs), MODEL, 0)
+
+
+def _pick_reference(labels, origin, res, min_distance, max_distance, gen, attempts=5):
+    """Start/goal pick over the list of free cells (np.nonzero order)."""
+    rows, cols = np.nonzero(labels)
+    if rows.size == 0:
+        return None
+    xs = origin[0] + (cols + 0.5) * res
+    ys = origin[1] + (rows + 0.5) * res
+    for _ in range(attempts):
+        i = int(gen.integers(rows.size))
+        same = labels[rows, cols] == labels[rows[i], cols[i]]
+        d = np.hypot(xs - xs[i], ys - ys[i])
+        ok = np.flatnonzero(same & (d >= min_distance) & (d <= max_distance))
+        if ok.size:
+            j = int(ok[gen.integers(ok.size)])
+            return (float(xs[i]), float(ys[i])), (float(xs[j]), float(ys[j]))
+    return None
+
+
+@pytest.mark.parametrize("bounds", [(1.0, 8.0), (3.0, 3.5), (0.0, 100.0), (40.0, 50.0)])
+def test_start_goal_pick_matches_the_per_cell_reference(bounds):
+    import cv2
+
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        occupied = (rng.random((60, 80)) < 0.3).astype(np.uint8)
+        _, labels = cv2.connectedComponents(1 - occupied, connectivity=4)
+        g1, g2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        ours = _pick_start_goal(labels, (0.3, -1.2), 0.05, *bounds, g1)
+        assert ours == _pick_reference(labels, (0.3, -1.2), 0.05, *bounds, g2)
+        assert g1.integers(2**62) == g2.integers(2**62)  # same draws taken

@@ -209,7 +209,7 @@ class InProcessNavEnv(NavEnvBase):
             self.sim.footprint_radius(),
         )
         self.task.start(pose[:2], episode.goal)
-        observation = self._observe(self.sim.last_report)
+        observation = self._observe(self.sim.last_report, pose)
         info = {
             "episode_seed": episode_seed,
             "world_id": episode.world_id,
@@ -218,10 +218,10 @@ class InProcessNavEnv(NavEnvBase):
         }
         return obs_dict(observation), info
 
-    def _update_costmap(self, report) -> None:
+    def _update_costmap(self, report, pose) -> None:
         # The order costmap_node uses for each scan: move the window to the robot, then
         # mark/clear, then inflate.
-        x, y, _ = self.sim.robot_pose()
+        x, y, _ = pose
         for reading in self.sim.laser_readings(report):
             self.costmap.update_origin(x, y)
             self.costmap.mark_and_clear(
@@ -236,13 +236,16 @@ class InProcessNavEnv(NavEnvBase):
             )
             self.costmap.compute_costs()
 
-    def _observe(self, report) -> Observation:
-        self._update_costmap(report)
+    def _observe(self, report, pose=None) -> Observation:
+        """Costmap update and observation; `pose` is the sim's robot pose now (read if None)."""
+        if pose is None:
+            pose = self.sim.robot_pose()
+        self._update_costmap(report, pose)
         return self.builder.build(
             self.costmap.occupancy(),
             self.costmap.resolution,
             self.costmap.origin,
-            self.sim.robot_pose(),
+            pose,
             self.path,
             self.sim.robot_velocity(),
         )
@@ -251,8 +254,8 @@ class InProcessNavEnv(NavEnvBase):
         """One control period under (v, w): what classical baselines drive with."""
         self.sim.command(v, w)
         report = self.sim.step()
-        observation = self._observe(report)
         pose = self.sim.robot_pose()
+        observation = self._observe(report, pose)
         reward, terminated, truncated, facts = self.task.step(pose[:2], bool(report.collisions))
         info = dict(
             facts, pose=pose, goal=self.task.goal, hit=sorted({c.hit for c in report.collisions})

@@ -13,7 +13,19 @@ from typing import Tuple
 
 import numpy as np
 
-__all__ = ["beam_angles", "front_facing", "ray_circle_ranges", "ray_segment_ranges"]
+__all__ = [
+    "beam_angles",
+    "circles_ahead",
+    "front_facing",
+    "ray_circle_ranges",
+    "ray_segment_ranges",
+    "segments_ahead",
+]
+
+# Metres behind the laser a shape must lie, all of it, to be skipped by a scan whose beams
+# never point backwards. Float error of a ray-shape intersection is ~1e-15 m at these scales,
+# so a shape this far behind can never produce a (spurious) hit: skipping it changes no range.
+_BEHIND_MARGIN = 1e-3
 
 
 def beam_angles(fov: float, beams: int) -> np.ndarray:
@@ -31,6 +43,29 @@ def front_facing(
     rel_x = origin[0] - starts[:, 0]
     rel_y = origin[1] - starts[:, 1]
     return rel_x * normals[:, 0] + rel_y * normals[:, 1] > 0.0
+
+
+def segments_ahead(
+    origin: Tuple[float, float], axis: Tuple[float, float], starts: np.ndarray, edges: np.ndarray
+) -> np.ndarray:
+    """Mask of segments not wholly behind the line through `origin` normal to unit `axis`.
+
+    For a scan of at most 180 degrees centred on `axis` the others cannot be hit.
+    """
+    rel_x = starts[:, 0] - origin[0]
+    rel_y = starts[:, 1] - origin[1]
+    ahead_start = rel_x * axis[0] + rel_y * axis[1]
+    ahead_end = ahead_start + edges[:, 0] * axis[0] + edges[:, 1] * axis[1]
+    return np.maximum(ahead_start, ahead_end) >= -_BEHIND_MARGIN
+
+
+def circles_ahead(
+    origin: Tuple[float, float], axis: Tuple[float, float], circles: np.ndarray
+) -> np.ndarray:
+    """Mask of circles (x, y, r rows) not wholly behind the line through `origin` normal to
+    unit `axis` (see `segments_ahead`)."""
+    ahead = (circles[:, 0] - origin[0]) * axis[0] + (circles[:, 1] - origin[1]) * axis[1]
+    return ahead + circles[:, 2] >= -_BEHIND_MARGIN
 
 
 def ray_segment_ranges(
@@ -54,19 +89,25 @@ def ray_segment_ranges(
     ay = starts[:, 1] - origin[1]
     ex = edges[:, 0]
     ey = edges[:, 1]
-    # (B, S) denominators; the numerator of t depends on the segment only.
-    denom = np.multiply.outer(cos_a, ey)
-    denom -= np.multiply.outer(sin_a, ex)
-    num_s = np.multiply.outer(sin_a, ax)
-    num_s -= np.multiply.outer(cos_a, ay)
-    num_t = ax * ey - ay * ex
+    # (S, B) arrays, one row per segment: the nearest hit is then an elementwise minimum
+    # over rows, much faster than a reduction along short rows of a (B, S) array.
+    denom = np.multiply.outer(ey, cos_a)
+    denom -= np.multiply.outer(ex, sin_a)
+    num_s = np.multiply.outer(ax, sin_a)
+    num_s -= np.multiply.outer(ay, cos_a)
+    num_t = (ax * ey - ay * ex)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / denom
+        inv = np.divide(1.0, denom, out=denom)
         t = num_t * inv
-        s = num_s * inv
-    valid = (t >= 0.0) & (t <= range_max) & (s >= 0.0) & (s <= 1.0)
-    t[~valid] = np.inf
-    return t.min(axis=1)
+        s = np.multiply(num_s, inv, out=num_s)
+    # t <= range_max is checked on the per-beam minimum: the nearest hit with t >= 0 is
+    # within range exactly when some hit is.
+    hit = t >= 0.0  # False for NaN (0 / 0 of a ray along its segment's line)
+    hit &= s >= 0.0
+    hit &= s <= 1.0
+    ranges = np.where(hit, t, np.inf).min(axis=0)
+    ranges[ranges > range_max] = np.inf
+    return ranges
 
 
 def ray_circle_ranges(
@@ -87,12 +128,19 @@ def ray_circle_ranges(
         return np.full(n_beams, np.inf)
     fx = origin[0] - centers[:, 0]
     fy = origin[1] - centers[:, 1]
-    c = fx * fx + fy * fy - radii * radii
-    b = np.multiply.outer(cos_a, fx)
-    b += np.multiply.outer(sin_a, fy)
-    disc = b * b - c
+    c = (fx * fx + fy * fy - radii * radii)[:, None]
+    # (C, B) arrays, one row per circle (see ray_segment_ranges).
+    b = np.multiply.outer(fx, cos_a)
+    b += np.multiply.outer(fy, sin_a)
+    disc = b * b
+    disc -= c
+    miss = disc < 0.0
     with np.errstate(invalid="ignore"):
-        t = -b - np.sqrt(disc)
-    valid = (disc >= 0.0) & (t >= 0.0) & (t <= range_max)
-    t[~valid] = np.inf
-    return t.min(axis=1)
+        t = np.sqrt(disc, out=disc)
+    np.negative(b, out=b)
+    t = np.subtract(b, t, out=t)
+    miss |= t < 0.0
+    t[miss] = np.inf
+    ranges = t.min(axis=0)
+    ranges[ranges > range_max] = np.inf
+    return ranges

@@ -17,7 +17,14 @@ from Box2D import b2
 
 from box2d_sim.config import check, load_dataclass
 from box2d_sim.errors import CommandError, ConfigError, ScenarioError
-from box2d_sim.lidar import beam_angles, front_facing, ray_circle_ranges, ray_segment_ranges
+from box2d_sim.lidar import (
+    beam_angles,
+    circles_ahead,
+    front_facing,
+    ray_circle_ranges,
+    ray_segment_ranges,
+    segments_ahead,
+)
 
 if TYPE_CHECKING:
     from box2d_sim.world import Robot, World
@@ -341,10 +348,16 @@ class Lidar(Plugin):
                 edges = np.concatenate([edges, o_edges])
                 normals = np.concatenate([normals, o_norm])
         visible = front_facing(origin, starts, normals)
+        all_circles = np.concatenate(circles)
+        if cfg.fov <= math.pi:
+            # No beam points backwards: shapes wholly behind the laser are skipped (they
+            # could not be hit, and the ranges stay exactly what the full test gives).
+            axis = (math.cos(lyaw), math.sin(lyaw))
+            visible &= segments_ahead(origin, axis, starts, edges)
+            all_circles = all_circles[circles_ahead(origin, axis, all_circles)]
         ranges = ray_segment_ranges(
             origin, cos_a, sin_a, starts[visible], edges[visible], cfg.range_max
         )
-        all_circles = np.concatenate(circles)
         if all_circles.shape[0]:
             np.minimum(
                 ranges,

@@ -152,19 +152,24 @@ def _pick_start_goal(
     max_distance: float,
     gen: np.random.Generator,
 ) -> Optional[Tuple[Tuple[float, float], Tuple[float, float]]]:
-    rows, cols = np.nonzero(labels)
-    if rows.size == 0:
+    height, width = labels.shape
+    # Free cells in row-major order; start and goal are drawn by their rank in it.
+    free = np.flatnonzero(labels)
+    if free.size == 0:
         return None
-    xs = origin[0] + (cols + 0.5) * res
-    ys = origin[1] + (rows + 0.5) * res
+    # Tests run on the whole grid (cell centres by column and by row, broadcast) rather than
+    # on gathered per-free-cell arrays: the k-th candidate is the same cell either way.
+    col_x = origin[0] + (np.arange(width) + 0.5) * res
+    row_y = origin[1] + (np.arange(height) + 0.5) * res
     for _ in range(_STARTS_PER_LAYOUT):
-        i = int(gen.integers(rows.size))
-        same = labels[rows, cols] == labels[rows[i], cols[i]]
-        d = np.hypot(xs - xs[i], ys - ys[i])
+        row, col = divmod(int(free[int(gen.integers(free.size))]), width)
+        x, y = col_x[col], row_y[row]
+        d = np.hypot((col_x - x)[None, :], (row_y - y)[:, None])
+        same = labels == labels[row, col]
         ok = np.flatnonzero(same & (d >= min_distance) & (d <= max_distance))
         if ok.size:
-            j = int(ok[gen.integers(ok.size)])
-            return (float(xs[i]), float(ys[i])), (float(xs[j]), float(ys[j]))
+            goal_row, goal_col = divmod(int(ok[gen.integers(ok.size)]), width)
+            return (float(x), float(y)), (float(col_x[goal_col]), float(row_y[goal_row]))
     return None
 
 

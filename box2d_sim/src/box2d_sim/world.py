@@ -125,6 +125,14 @@ class StaticGeometry:
     normals: np.ndarray  # (N, 2) outward unit normals
     circles: np.ndarray  # (M, 3) x, y, radius
     polygons: List[np.ndarray]  # each (K, 2) world vertices, counter-clockwise
+    polygon_starts: Optional[np.ndarray] = None
+    """Index of each polygon's first edge in `starts` (for per-polygon reductions); derived
+    from `polygons` when not given."""
+
+    def __post_init__(self) -> None:
+        if self.polygon_starts is None:
+            sizes = [p.shape[0] for p in self.polygons]
+            self.polygon_starts = np.cumsum([0, *sizes[:-1]]).astype(np.int64)
 
     def segments(self) -> np.ndarray:
         """(N, 4) array of x0, y0, x1, y1."""
@@ -248,6 +256,8 @@ class World:
         self._names: Dict[str, b2.body] = {}
         self._serial = 0
         self._static_cache: Optional[StaticGeometry] = None
+        # rasterize() results by (resolution, origin, size), dropped with the static cache.
+        self._raster_cache: Dict[Tuple[float, float, float, int, int], np.ndarray] = {}
         self._moving: List[Tuple[b2.body, float]] = []
         self._hooks_dirty = True
         self._before: list = []
@@ -278,6 +288,7 @@ class World:
         body.CreateFixture(shape=shape, userData=self._serial, friction=0.0, **kwargs)
         if body.type == b2.staticBody:
             self._static_cache = None
+            self._raster_cache.clear()
 
     def add_box(self, name: str, center: Point, size: Point, angle: float = 0.0) -> None:
         """Static box with full side lengths `size` centred at `center`."""
@@ -467,9 +478,14 @@ class World:
                     circles.append((c[0], c[1], shape.radius))
                 elif isinstance(shape, b2.polygonShape):
                     polygons.append(np.array([tuple(xf * v) for v in shape.vertices]))
+        sizes = np.array([p.shape[0] for p in polygons], dtype=np.int64)
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         if polygons:
             starts = np.concatenate(polygons)
-            ends = np.concatenate([np.roll(p, -1, axis=0) for p in polygons])
+            # Each edge ends at the next vertex of its own polygon (the last one at the first).
+            nxt = np.arange(1, starts.shape[0] + 1)
+            nxt[first + sizes - 1] = first
+            ends = starts[nxt]
         else:
             starts = ends = np.zeros((0, 2))
         edges = ends - starts
@@ -482,6 +498,7 @@ class World:
             normals=normals,
             circles=np.array(circles, dtype=np.float64).reshape(-1, 3),
             polygons=polygons,
+            polygon_starts=first,
         )
         return self._static_cache
 
@@ -512,12 +529,9 @@ class World:
             d = rel - s[:, None] * geo.edges
             best = float(np.sqrt(np.einsum("ij,ij->i", d, d)).min())
             side = np.einsum("ij,ij->i", rel, geo.normals)
-            start = 0
-            for poly in geo.polygons:
-                k = poly.shape[0]
-                if np.all(side[start : start + k] <= 0.0):
-                    return 0.0
-                start += k
+            # Inside a convex polygon: on the inner side of all of its edges.
+            if (np.maximum.reduceat(side, geo.polygon_starts) <= 0.0).any():
+                return 0.0
         if geo.circles.shape[0]:
             d = np.hypot(geo.circles[:, 0] - x, geo.circles[:, 1] - y) - geo.circles[:, 2]
             best = min(best, float(d.min()))
@@ -541,6 +555,16 @@ class World:
         if not resolution > 0:
             raise ValueError("resolution must be > 0")
         width, height = int(width), int(height)
+        # The scenario check and the episode's global plan raster the same static world the
+        # same way at every reset: compute it once, hand out copies.
+        key = (float(resolution), float(origin[0]), float(origin[1]), width, height)
+        cached = self._raster_cache.get(key)
+        if cached is None:
+            cached = self._rasterize(resolution, origin, width, height)
+            self._raster_cache[key] = cached
+        return cached.copy()
+
+    def _rasterize(self, resolution: float, origin: Point, width: int, height: int) -> np.ndarray:
         grid = np.zeros((height, width), dtype=np.uint8)
         geo = self.static_geometry()
         tol = 0.49 * resolution
@@ -568,9 +592,10 @@ class World:
             if window is None:
                 continue
             index, xs, ys = window
-            inside = np.ones((ys.shape[0], xs.shape[1]), dtype=bool)
-            for (vx, vy), (nx, ny) in zip(poly, normals):
-                inside &= nx * (xs - vx) + ny * (ys - vy) <= tol
+            # Inside all edges' half-planes: the edge tests stacked along a first axis.
+            vx, vy = poly[:, 0, None, None], poly[:, 1, None, None]
+            nx, ny = normals[:, 0, None, None], normals[:, 1, None, None]
+            inside = (nx * (xs - vx) + ny * (ys - vy) <= tol).all(axis=0)
             grid[index][inside] = 100
         for cx, cy, r in geo.circles:
             window = cell_window(cx - r, cy - r, cx + r, cy + r)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
@@ -99,6 +99,7 @@ def _build_occupancy_to_cost(forward: np.ndarray) -> np.ndarray:
 
 
 _COST_TO_OCC = _build_cost_to_occupancy()
+_COST_TO_OCC_U8 = _COST_TO_OCC.view(np.uint8)
 _OCC_TO_COST = _build_occupancy_to_cost(_COST_TO_OCC)
 
 
@@ -113,6 +114,9 @@ def cost_to_occupancy(costs: np.ndarray) -> np.ndarray:
             bad = arr[(arr < 0) | (arr > 255)].flat[0]
             raise CostmapError(f"cost {bad} is outside 0..255")
         arr = arr.astype(np.uint8)
+    if arr.ndim == 2 and arr.size and arr.flags.c_contiguous:
+        # A costmap grid: OpenCV's table lookup, much cheaper than numpy's fancy indexing.
+        return cv2.LUT(arr, _COST_TO_OCC_U8).view(np.int8)
     return _COST_TO_OCC[arr]
 
 
@@ -306,6 +310,10 @@ class ScanInput:
             raise CostmapError(f"ranges must be 1-D, got shape {self.ranges.shape}")
         for name in ("angle_min", "angle_increment", "range_min", "range_max"):
             value = getattr(self, name)
+            if type(value) is float:  # the usual case, without the slow ABC checks below
+                if not math.isfinite(value):
+                    raise CostmapError(f"{name} must be finite, got {value!r}")
+                continue
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise CostmapError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(float(value)):
@@ -369,6 +377,42 @@ def _shift_grid(grid: np.ndarray, dx: int, dy: int, fill: Any) -> np.ndarray:
     return out
 
 
+_LINE_TABLES: Dict[Tuple[int, int], np.ndarray] = {}
+
+
+def _line_table(reach: int, width: int) -> np.ndarray:
+    """Cells of every Bresenham line from (0, 0) to (dx, dy), |dx|, |dy| <= reach.
+
+    Row ``(dy + reach) * (2 * reach + 1) + (dx + reach)`` holds the flat offsets
+    ``y * width + x`` of the line's cells in step order, padded with 0 (the start cell, which
+    every line holds anyway) to ``reach + 1`` entries. Built once per (reach, width).
+    """
+    key = (reach, width)
+    table = _LINE_TABLES.get(key)
+    if table is not None:
+        return table
+    span = np.arange(-reach, reach + 1, dtype=np.int64)
+    dy = np.repeat(span, span.size)
+    dx = np.tile(span, span.size)
+    adx, ady = np.abs(dx), np.abs(dy)
+    x_major = adx >= ady
+    major = np.where(x_major, adx, ady)
+    minor = np.where(x_major, ady, adx)
+    steps = np.arange(reach + 1)[None, :]
+    safe_major = np.maximum(major, 1)[:, None]
+    # costmap_2d's bresenham2D starts its error term at abs_da / 2; after i steps the minor
+    # axis has advanced floor((abs_da / 2 + i * abs_db) / abs_da) cells.
+    minor_off = (major[:, None] // 2 + steps * minor[:, None]) // safe_major
+    x_off = np.where(x_major[:, None], steps, minor_off) * np.sign(dx)[:, None]
+    y_off = np.where(x_major[:, None], minor_off, steps) * np.sign(dy)[:, None]
+    offsets = y_off * width + x_off
+    offsets[steps > major[:, None]] = 0
+    # int32 halves the gather per scan; offsets stay far below 2**31 for any real window.
+    table = offsets.astype(np.int32 if (reach + 1) * (width + 1) < 2**30 else np.int64)
+    _LINE_TABLES[key] = table
+    return table
+
+
 class LocalCostmap:
     """costmap_2d-compatible rolling window: obstacle layer + inflation layer.
 
@@ -393,6 +437,19 @@ class LocalCostmap:
         self._marked_this_cycle = np.zeros((self.height, self.width), dtype=bool)
         self._costs = self._obstacles.copy()
         self._inflation_lut = self._build_inflation_lut()
+        # The table over all 256 uint8 indices (k beyond the radius -> its last, FREE entry),
+        # for OpenCV's lookup; None when the radius reaches past k = 255 cells^2.
+        self._inflation_lut_u8: Optional[np.ndarray] = None
+        if self._inflation_lut.size <= 256:
+            last = self._inflation_lut.size - 1
+            self._inflation_lut_u8 = self._inflation_lut[np.minimum(np.arange(256), last)]
+        # Beam angle offsets (angle_increment * index) of the last scan layout seen.
+        self._beam_key: Optional[Tuple[float, int]] = None
+        self._beam_offsets = np.zeros(0)
+        # Longest line (cells along its major axis) that ray clearing looks up; grows on demand.
+        self._line_reach = min(
+            max(self.width, self.height) - 1, math.ceil(cfg.raytrace_range / cfg.resolution) + 1
+        )
 
     # -- geometry ------------------------------------------------------------------------------
 
@@ -492,25 +549,31 @@ class LocalCostmap:
         n = ranges.size
         if n == 0:
             return
-        angles = syaw + scan.angle_min + scan.angle_increment * np.arange(n)
+        if self._beam_key != (scan.angle_increment, n):
+            self._beam_key = (scan.angle_increment, n)
+            self._beam_offsets = scan.angle_increment * np.arange(n)
+        angles = syaw + scan.angle_min + self._beam_offsets
         cos_a, sin_a = np.cos(angles), np.sin(angles)
 
+        # Comparisons are False for NaN and the range bounds are finite, so returns
+        # (range_min <= r <= range_max) and no-returns (+inf, or finite r > range_max)
+        # together are exactly the beams with r >= range_min.
         with np.errstate(invalid="ignore"):
-            finite = np.isfinite(ranges)
-            hit = finite & (ranges >= scan.range_min) & (ranges <= scan.range_max)
-            no_return = np.isposinf(ranges) | (finite & (ranges > scan.range_max))
+            clearing = ranges >= scan.range_min
+            hit = clearing & (ranges <= scan.range_max)
         free_len = min(scan.range_max, cfg.raytrace_range)
         # Hits on a surface that lies exactly on a cell edge (walls on the lattice are common)
         # would fall on either side by float noise; clearing stops just short of the hit and
         # marking takes the cell just beyond it, so such hits always land the same way.
-        clear_len = np.where(hit, np.minimum(ranges - _EDGE_NUDGE, cfg.raytrace_range), free_len)
-        clearing = hit | no_return
-
         ox, oy = self.origin
         res = self.resolution
         fx0, fy0 = (sx - ox) / res, (sy - oy) / res
         if clearing.any() and 0.0 <= fx0 < self.width and 0.0 <= fy0 < self.height:
-            self._clear_rays(fx0, fy0, cos_a[clearing], sin_a[clearing], clear_len[clearing] / res)
+            cleared = ranges[clearing]
+            clear_len = np.where(
+                hit[clearing], np.minimum(cleared - _EDGE_NUDGE, cfg.raytrace_range), free_len
+            )
+            self._clear_rays(fx0, fy0, cos_a[clearing], sin_a[clearing], clear_len / res)
 
         mark = hit & (ranges < cfg.obstacle_range)
         if mark.any():
@@ -544,37 +607,36 @@ class LocalCostmap:
     ) -> None:
         """Clear Bresenham lines from the sensor cell to each ray's end cell (cell units)."""
         w, h = self.width, self.height
-        # Cut each ray at the window edge (just inside it) so its end cell is in the grid.
+        # Cut each ray at the window edge (just inside it) so its end cell is in the grid; a
+        # ray along an axis never reaches the edges across it.
         with np.errstate(divide="ignore", invalid="ignore"):
-            tx = np.where(
-                cos_a > 0, (w - 1e-6 - fx0) / cos_a, np.where(cos_a < 0, -fx0 / cos_a, np.inf)
-            )
-            ty = np.where(
-                sin_a > 0, (h - 1e-6 - fy0) / sin_a, np.where(sin_a < 0, -fy0 / sin_a, np.inf)
-            )
+            tx = np.where(cos_a > 0, w - 1e-6 - fx0, -fx0) / cos_a
+            ty = np.where(sin_a > 0, h - 1e-6 - fy0, -fy0) / sin_a
+        tx[cos_a == 0] = np.inf
+        ty[sin_a == 0] = np.inf
         t = np.minimum(length, np.minimum(tx, ty))
         x0, y0 = int(fx0), int(fy0)
-        x1 = np.clip(np.floor(fx0 + t * cos_a).astype(np.int64), 0, w - 1)
-        y1 = np.clip(np.floor(fy0 + t * sin_a).astype(np.int64), 0, h - 1)
+        x1 = np.floor(fx0 + t * cos_a).astype(np.int64)
+        y1 = np.floor(fy0 + t * sin_a).astype(np.int64)
+        dx = np.minimum(np.maximum(x1, 0), w - 1) - x0
+        dy = np.minimum(np.maximum(y1, 0), h - 1) - y0
+        # A line's cells depend only on (dx, dy), so they come from a table instead of being
+        # rebuilt for every beam; neighbouring beams often end in the same cell, so each end
+        # cell is looked up once.
+        reach = max(int(np.abs(dx).max()), int(np.abs(dy).max()))
+        if reach > self._line_reach:
+            self._line_reach = reach
+        r = self._line_reach
+        side = 2 * r + 1
+        ends = np.zeros(side * side, dtype=bool)
+        ends[(dy + r) * side + (dx + r)] = True
+        cells = _line_table(r, w)[np.flatnonzero(ends)].ravel() + (y0 * w + x0)
 
-        dx, dy = x1 - x0, y1 - y0
-        adx, ady = np.abs(dx), np.abs(dy)
-        x_major = adx >= ady
-        major = np.where(x_major, adx, ady)
-        minor = np.where(x_major, ady, adx)
-        steps = np.arange(int(major.max()) + 1)[None, :]
-        safe_major = np.maximum(major, 1)[:, None]
-        # costmap_2d's bresenham2D starts its error term at abs_da / 2; after i steps the minor
-        # axis has advanced floor((abs_da / 2 + i * abs_db) / abs_da) cells.
-        minor_off = (major[:, None] // 2 + steps * minor[:, None]) // safe_major
-        x_off = np.where(x_major[:, None], steps, minor_off) * np.sign(dx)[:, None]
-        y_off = np.where(x_major[:, None], minor_off, steps) * np.sign(dy)[:, None]
-        valid = steps <= major[:, None]
-        cells = ((y0 + y_off) * w + (x0 + x_off))[valid]
-
-        flat = self._obstacles.reshape(-1)
-        keep = self._marked_this_cycle.reshape(-1)[cells]
-        flat[cells[~keep]] = FREE_SPACE
+        # Cells marked in this cycle keep their mark (see the module docstring).
+        clear = np.zeros(w * h, dtype=bool)
+        clear[cells] = True
+        clear &= ~self._marked_this_cycle.reshape(-1)
+        self._obstacles.reshape(-1)[clear] = FREE_SPACE
 
     # -- inflation layer ----------------------------------------------------------------------
 
@@ -613,15 +675,21 @@ class LocalCostmap:
         """
         obstacles = self._obstacles
         self._marked_this_cycle.fill(False)
-        dist = self.cell_distances_to_lethal()
-        if not np.isfinite(dist).any():
+        not_lethal = obstacles != LETHAL
+        if not_lethal.all():
             self._costs = obstacles.copy()
             return self._costs
+        dist = cv2.distanceTransform(not_lethal.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         lut = self._inflation_lut
-        beyond = lut.size - 1
-        with np.errstate(invalid="ignore"):
-            k = np.minimum(np.rint(dist * dist), beyond).astype(np.intp)
-        inflated = lut[k]
+        if self._inflation_lut_u8 is not None:
+            # The same lookup by rint(d^2) in OpenCV: exact EDT distances are square roots of
+            # whole numbers, so d^2 is within 1e-3 of one and rounds the same either way;
+            # convertScaleAbs saturates at 255, where the extended table is already FREE.
+            k = cv2.convertScaleAbs(cv2.multiply(dist, dist))
+            inflated = cv2.LUT(k, self._inflation_lut_u8)
+        else:
+            k = np.minimum(np.rint(dist * dist), lut.size - 1).astype(np.intp)
+            inflated = lut[k]
         costs = np.maximum(obstacles, inflated)
         unknown = obstacles == NO_INFORMATION
         if unknown.any():

@@ -28,6 +28,7 @@ boxes and a U-shaped wall, 80 ms on a 128 m serpentine maze (the plain fine A*: 
 
 from __future__ import annotations
 
+import array
 import heapq
 import math
 from typing import Optional, Sequence, Tuple
@@ -97,6 +98,25 @@ def astar(
     corner. ``allowed`` (bool, optional) restricts the search to a corridor.
     """
     h, w = blocked.shape
+    sx, sy = start
+    gx, gy = goal
+    x0 = y0 = 0
+    if allowed is not None:
+        # Only the corridor's bounding box can be searched: work on that window. Cells keep
+        # their row-major order in it, so the heap breaks ties exactly as on the whole grid.
+        rows = np.flatnonzero(allowed.any(axis=1))
+        cols = np.flatnonzero(allowed.any(axis=0))
+        if rows.size == 0:
+            return None
+        y0, y1 = int(rows[0]), int(rows[-1]) + 1
+        x0, x1 = int(cols[0]), int(cols[-1]) + 1
+        if not (x0 <= sx < x1 and y0 <= sy < y1 and x0 <= gx < x1 and y0 <= gy < y1):
+            return None
+        blocked = blocked[y0:y1, x0:x1]
+        step_factor = np.broadcast_to(step_factor, (h, w))[y0:y1, x0:x1]
+        allowed = allowed[y0:y1, x0:x1]
+        h, w = blocked.shape
+        sx, sy, gx, gy = sx - x0, sy - y0, gx - x0, gy - y0
     # One-cell frame of blocked cells so neighbour indices never wrap around a row.
     pw = w + 2
     free = np.zeros((h + 2, pw), dtype=bool)
@@ -104,63 +124,66 @@ def astar(
     free[1:-1, 1:-1] = inner
     factor = np.ones((h + 2, pw), dtype=np.float64)
     factor[1:-1, 1:-1] = step_factor
-    free_l = free.ravel().tolist()
-    factor_l = factor.ravel().tolist()
+    # bytes and array('d') index like lists (to int / Python float) but are built by a copy
+    # instead of one Python object per cell.
+    free_l = free.tobytes()
+    factor_l = array.array("d", factor.tobytes())
 
-    sx, sy = start
-    gx, gy = goal
     s = (sy + 1) * pw + (sx + 1)
     g = (gy + 1) * pw + (gx + 1)
     if not (free_l[s] and free_l[g]):
         return None
+
+    # Octile heuristic of every cell, in the same float operations the loop used to do per push.
+    sqrt2m1 = _SQRT2 - 1.0
+    hdx = np.abs(np.arange(pw, dtype=np.int64) - (gx + 1))[None, :]
+    hdy = np.abs(np.arange(h + 2, dtype=np.int64) - (gy + 1))[:, None]
+    heuristic = array.array("d", ((hdx + hdy) + sqrt2m1 * np.minimum(hdx, hdy)).tobytes())
+
+    # Diagonal step costs, sqrt(2) * factor: the same product the loop used to form.
+    diagonal_l = array.array("d", (_SQRT2 * factor).tobytes())
 
     straight = (1, -1, pw, -pw)
     diagonal = ((pw + 1, 1, pw), (pw - 1, -1, pw), (-pw + 1, 1, -pw), (-pw - 1, -1, -pw))
     inf = math.inf
     cost = [inf] * len(free_l)
     parent = [-1] * len(free_l)
-    closed = bytearray(len(free_l))
+    # Free and not yet expanded: one lookup instead of a free and a closed test per neighbour.
+    open_l = bytearray(free_l)
     cost[s] = 0.0
     heap = [(0.0, 0.0, s)]
     push, pop = heapq.heappush, heapq.heappop
-    sqrt2m1 = _SQRT2 - 1.0
 
     while heap:
         _, gc, cur = pop(heap)
-        if closed[cur]:
+        if not open_l[cur]:  # expanded already (only free cells are ever pushed)
             continue
         if cur == g:
             break
-        closed[cur] = 1
+        open_l[cur] = 0
         for nb in straight:
             n = cur + nb
-            if free_l[n] and not closed[n]:
+            if open_l[n]:
                 ng = gc + factor_l[n]
                 if ng < cost[n]:
                     cost[n] = ng
                     parent[n] = cur
-                    dx = abs(n % pw - gx - 1)
-                    dy = abs(n // pw - gy - 1)
-                    hh = dx + dy + sqrt2m1 * (dx if dx < dy else dy)
-                    push(heap, (ng + hh, ng, n))
+                    push(heap, (ng + heuristic[n], ng, n))
         for nb, ax, ay in diagonal:
             n = cur + nb
-            if free_l[n] and free_l[cur + ax] and free_l[cur + ay] and not closed[n]:
-                ng = gc + _SQRT2 * factor_l[n]
+            if open_l[n] and free_l[cur + ax] and free_l[cur + ay]:
+                ng = gc + diagonal_l[n]
                 if ng < cost[n]:
                     cost[n] = ng
                     parent[n] = cur
-                    dx = abs(n % pw - gx - 1)
-                    dy = abs(n // pw - gy - 1)
-                    hh = dx + dy + sqrt2m1 * (dx if dx < dy else dy)
-                    push(heap, (ng + hh, ng, n))
+                    push(heap, (ng + heuristic[n], ng, n))
     else:
         return None
 
     cells = []
     cur = g
     while cur != -1:
-        cells.append((cur % pw - 1, cur // pw - 1))
+        cells.append((cur % pw - 1 + x0, cur // pw - 1 + y0))
         cur = parent[cur]
     cells.reverse()
     return np.asarray(cells, dtype=np.int64)
@@ -221,9 +244,17 @@ def _coarse_corridor(
     padded = np.ones((ch * factor, cw * factor), dtype=bool)
     padded[:h, :w] = blocked
     # A coarse cell is passable when most of it is free: optimistic enough to keep narrow
-    # gaps, and the fine search inside the corridor has the last word anyway.
-    frac = padded.reshape(ch, factor, cw, factor).mean(axis=(1, 3))
-    coarse_blocked = frac > 0.5
+    # gaps, and the fine search inside the corridor has the last word anyway. "Blocked
+    # fraction > 0.5" is counted in integers (2 * count > factor^2, exactly the same test) by
+    # adding the factor^2 strided sub-grids: a mean over a (ch, f, cw, f) view is far slower.
+    cells = padded.view(np.uint8)
+    rows = cells[0::factor].astype(np.int32)
+    for k in range(1, factor):
+        rows += cells[k::factor]
+    counts = rows[:, 0::factor].copy()
+    for k in range(1, factor):
+        counts += rows[:, k::factor]
+    coarse_blocked = 2 * counts > factor * factor
     cs = (start[0] // factor, start[1] // factor)
     cg = (goal[0] // factor, goal[1] // factor)
     coarse_blocked[cs[1], cs[0]] = False

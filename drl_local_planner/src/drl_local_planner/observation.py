@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import cv2
 import numpy as np
@@ -81,7 +81,7 @@ def _finite_vector(value: Any, n: int, name: str) -> np.ndarray:
         raise ObservationError(f"{name} must be {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise ObservationError(f"{name} must have shape ({n},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ObservationError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -233,8 +233,13 @@ def _check_grid(grid: Any) -> np.ndarray:
         raise ObservationError(f"grid must be a 2-D (height, width) array, got shape {arr.shape}")
     if not np.issubdtype(arr.dtype, np.integer):
         raise ObservationError(f"grid must hold integer cost values, got dtype {arr.dtype}")
-    lo = int(arr.min())
-    hi = int(arr.max())
+    if arr.dtype == np.int8 and arr.flags.c_contiguous:
+        # OccupancyGrid data as published: one OpenCV pass gives both bounds.
+        lo_f, hi_f, _, _ = cv2.minMaxLoc(arr)
+        lo, hi = int(lo_f), int(hi_f)
+    else:
+        lo = int(arr.min())
+        hi = int(arr.max())
     if lo < -1 or hi > 100:
         raise ObservationError(f"grid values must be in -1..100, got min {lo}, max {hi}")
     return np.ascontiguousarray(arr, dtype=np.int8)
@@ -274,7 +279,7 @@ def _egocentric(
     robot_pose: np.ndarray,
     cfg: ObservationConfig,
     lut: np.ndarray,
-    mask: np.ndarray,
+    mask: Union[np.ndarray, _Footprint],
 ) -> np.ndarray:
     m = _grid_affine(resolution, origin_xy, robot_pose, cfg)
     codes = cv2.warpAffine(
@@ -285,9 +290,25 @@ def _egocentric(
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=255,  # int8 -1: outside the grid is unknown
     )
-    out = lut[codes]
-    out[mask] = np.maximum(out[mask], np.float32(cfg.footprint_value))
+    # cv2.LUT is a plain table lookup like lut[codes], without numpy's index conversion.
+    out = cv2.LUT(codes, lut)
+    if isinstance(mask, _Footprint):
+        flat = out.reshape(-1)
+        flat[mask.pixels] = mask.lut[codes.reshape(-1)[mask.pixels]]
+    else:
+        out[mask] = np.maximum(out[mask], np.float32(cfg.footprint_value))
     return out
+
+
+class _Footprint:
+    """The footprint drawn as lookups: its pixels (flat indices) and the value table there,
+    max(lut, footprint_value), which is what raising those pixels gives."""
+
+    __slots__ = ("lut", "pixels")
+
+    def __init__(self, mask: np.ndarray, lut: np.ndarray, cfg: ObservationConfig) -> None:
+        self.pixels = np.flatnonzero(mask)
+        self.lut = np.maximum(lut, np.float32(cfg.footprint_value))
 
 
 def egocentric_map(
@@ -329,31 +350,54 @@ def _check_path(path: Any) -> np.ndarray:
     return arr
 
 
-def _local_goal(path: np.ndarray, pose: np.ndarray, lookahead: float) -> Tuple[float, float]:
+class _PathGeometry:
+    """What the local-goal search needs of a path, computed once per path (a plan is kept for
+    many control periods): segment starts, vectors, squared and plain lengths."""
+
+    __slots__ = ("delta", "len2", "lengths", "points", "start")
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.start = points[:-1]
+        self.delta = points[1:] - self.start
+        self.len2 = np.einsum("ij,ij->i", self.delta, self.delta)
+        self.lengths = np.hypot(self.delta[:, 0], self.delta[:, 1])
+
+
+def _local_goal(
+    path: np.ndarray,
+    pose: np.ndarray,
+    lookahead: float,
+    geometry: Optional[_PathGeometry] = None,
+) -> Tuple[float, float]:
     pos = pose[:2]
     if path.shape[0] == 1:
         target = path[0]
     else:
-        a = path[:-1]
-        d = path[1:] - a
-        seg_len2 = np.einsum("ij,ij->i", d, d)
+        geo = geometry if geometry is not None else _PathGeometry(path)
+        a, d, seg_len2 = geo.start, geo.delta, geo.len2
+        u = pos - a
+        # The row sums of (pos - a) * d, added as numpy's reduction adds them (0 + x0 + x1).
+        dot = (u[:, 0] * d[:, 0] + 0.0) + u[:, 1] * d[:, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(seg_len2 > 0.0, ((pos - a) * d).sum(axis=1) / seg_len2, 0.0)
+            t = np.where(seg_len2 > 0.0, dot / seg_len2, 0.0)
         t = np.clip(t, 0.0, 1.0)
         proj = a + t[:, None] * d
         k = int(np.argmin(np.hypot(*(proj - pos).T)))  # first of equals: earliest on the path
-        # remaining path: the projection, then every pose after segment k
-        rest = np.vstack([proj[k : k + 1], path[k + 1 :]])
-        seg = np.hypot(*np.diff(rest, axis=0).T)
+        # Remaining path: the projection, then every pose after segment k; its segments are
+        # the one from the projection on, then the path's own.
+        first = proj[k]
+        seg = np.concatenate([[np.hypot(*(path[k + 1] - first))], geo.lengths[k + 1 :]])
         cum = np.concatenate([[0.0], np.cumsum(seg)])
         j = int(np.searchsorted(cum, lookahead, side="left"))
-        if j >= rest.shape[0]:
-            target = rest[-1]
+        if j >= path.shape[0] - k:
+            target = path[-1]
         elif j == 0:
-            target = rest[0]
+            target = first
         else:
             f = (lookahead - cum[j - 1]) / seg[j - 1]
-            target = rest[j - 1] + f * (rest[j] - rest[j - 1])
+            before = first if j == 1 else path[k + j - 1]
+            target = before + f * (path[k + j] - before)
     dx, dy = float(target[0] - pos[0]), float(target[1] - pos[1])
     cos = math.cos(pose[2])
     sin = math.sin(pose[2])
@@ -393,7 +437,13 @@ class ObservationBuilder:
         self.cfg = cfg or ObservationConfig()
         self._lut = _value_lut(self.cfg)
         self._mask = footprint_mask(self.cfg)
+        self._footprint = _Footprint(self._mask, self._lut, self.cfg)
         self._frames: Deque[np.ndarray] = deque(maxlen=self.cfg.history)
+        # The last path seen (its bytes), checked, with its geometry: a plan stays the same for
+        # many control periods, so it is validated and measured once.
+        self._path_key: Optional[Tuple[Tuple[int, ...], bytes]] = None
+        self._path: Optional[np.ndarray] = None
+        self._path_geometry: Optional[_PathGeometry] = None
 
     def reset(self) -> None:
         """Forget the history (call at the start of each episode or goal)."""
@@ -425,18 +475,34 @@ class ObservationBuilder:
         origin = _finite_vector(origin_xy, 2, "origin")
         pose = _finite_vector(robot_pose, 3, "robot_pose")
         vel = _finite_vector(velocity, 2, "velocity")
-        waypoints = _check_path(path)
+        waypoints, geometry = self._checked_path(path)
 
-        frame = _egocentric(arr, res, origin, pose, self.cfg, self._lut, self._mask)
-        gx, gy = _local_goal(waypoints, pose, self.cfg.lookahead)
+        frame = _egocentric(arr, res, origin, pose, self.cfg, self._lut, self._footprint)
+        gx, gy = _local_goal(waypoints, pose, self.cfg.lookahead, geometry)
         if not self._frames:
             for _ in range(self.cfg.history):
                 self._frames.append(frame)
         else:
             self._frames.append(frame)
-        maps = np.stack(self._frames, axis=0)
+        maps = np.empty((len(self._frames), *frame.shape), dtype=frame.dtype)
+        for i, past in enumerate(self._frames):
+            maps[i] = past
         vector = np.array([gx, gy, vel[0], vel[1]], dtype=np.float32)
         return Observation(maps=maps, vector=vector)
+
+    def _checked_path(self, path: Any) -> Tuple[np.ndarray, Optional[_PathGeometry]]:
+        """``_check_path(path)`` and its geometry, reused while the path's contents repeat."""
+        try:
+            raw = np.asarray(path, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ObservationError("path must be an (N, 2) array of positions") from None
+        key = (raw.shape, raw.tobytes())
+        if key != self._path_key:
+            # A copy: the caller may change its array in place later.
+            waypoints = np.array(_check_path(raw))
+            geometry = _PathGeometry(waypoints) if waypoints.shape[0] > 1 else None
+            self._path_key, self._path, self._path_geometry = key, waypoints, geometry
+        return self._path, self._path_geometry
 
 
 def observation_to_image(obs: Observation) -> np.ndarray:
