@@ -327,3 +327,17 @@ def test_validation_on_the_real_test_sets(tmp_path):
     assert agent.online.training  # back to training mode
     with pytest.raises(TrainConfigError, match=r"eval_sets: unknown test set.*cluttered"):
         small_config(tmp_path / "x", eval_sets=["cluttered"])
+
+
+def test_resume_may_change_the_thread_count_only(tmp_path):
+    cfg = small_config(tmp_path / "run", total_steps=400)
+    with pytest.raises(KeyboardInterrupt):  # dies at step 320, after the 200 checkpoint
+        train(cfg, env_factory=fake_factory(fail_at_call=80), network_factory=TinyQ,
+              progress=False)  # fmt: skip
+    threads = small_config(tmp_path / "run", total_steps=400, d3qn={"num_threads": 2})
+    try:
+        resumed = train(threads, resume=True, env_factory=fake_factory(), network_factory=TinyQ,
+                        progress=False)  # fmt: skip
+    finally:
+        torch.set_num_threads(1)
+    assert resumed.step == 400

@@ -8,6 +8,7 @@ that sets ``func`` and list it in ``_COMMANDS``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from typing import Callable, List, Optional
 
@@ -18,6 +19,8 @@ def _run_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig.from_yaml(args.config)
     if args.run_dir is not None:
         cfg.run_dir = args.run_dir
+    if args.num_threads is not None:
+        cfg.d3qn = dataclasses.replace(cfg.d3qn, num_threads=args.num_threads)  # re-validated
     result = train(cfg, resume=args.resume, total_steps=args.total_steps)
     print(
         f"done: {result.step} steps, {result.updates} updates, {result.episodes} episodes, "
@@ -32,6 +35,13 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="go on from the run's last checkpoint")
     p.add_argument("--total-steps", type=int, default=None, help="override total_steps")
     p.add_argument("--run-dir", default=None, help="override run_dir")
+    p.add_argument(
+        "--num-threads",
+        type=int,
+        default=None,
+        help="override d3qn.num_threads (may differ on --resume): 1 when other jobs share the "
+        "cores, where a second torch thread waiting on a busy core slows updates down",
+    )
     p.set_defaults(func=_run_train)
 
 

@@ -319,6 +319,9 @@ def train(
         state = torch.load(os.path.join(latest, "state.pt"), weights_only=False)
         saved = dict(state["config"])
         now = cfg.to_dict()
+        # total_steps may grow and the thread count follow the machine; all else must match
+        for cfg_dict in (saved, now):
+            cfg_dict["d3qn"] = {k: v for k, v in cfg_dict["d3qn"].items() if k != "num_threads"}
         differ = sorted(k for k in now if k != "total_steps" and saved.get(k) != now[k])
         if differ:
             raise TrainConfigError(
