@@ -76,11 +76,6 @@ def test_cli_refuses_what_the_ros_transport_cannot_do(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ev.main(["--baselines", "vfh", "--master-uri", "http://127.0.0.1:11311/"])
     assert "--master-uri is for --transport ros" in capsys.readouterr().err
-    fake = tmp_path / "ppo.pt"
-    fake.write_bytes(b"")
-    with pytest.raises(SystemExit):
-        ev.main(["--baselines", "ppo", "--ppo-model", str(fake), "--transport", "ros"])
-    assert "ppo baseline reads the simulator directly" in capsys.readouterr().err
 
 
 # --- the two transports on the same tasks ---------------------------------------------------
@@ -156,5 +151,12 @@ def test_baselines_agree_through_both_transports(ros_master, rospy_client, tmp_p
 def test_untrained_model_agrees_through_both_transports(
     ros_master, rospy_client, tmp_path, one_torch_thread
 ):
-    methods = {"d3qn": ev.model_actor(str(UNTRAINED))}
+    from training.ppo import PPOPolicy, ScanPolicyNet
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    methods = {
+        "d3qn": ev.model_actor(str(UNTRAINED)),
+        "ppo": PPOPolicy(ScanPolicyNet()).act,  # the scan history and the goal/velocity vector
+    }
     assert_agree(both_transports(ros_master, methods, ["static"], 3, tmp_path))

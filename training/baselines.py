@@ -27,12 +27,10 @@ __all__ = ["DWAConfig", "DWAPlanner", "VFHConfig", "VFHPlanner", "robot_state"]
 def robot_state(env) -> Tuple[Tuple[float, float, float], Tuple[float, float]]:
     """(pose, (v, w)) of the env's robot at the current step.
 
-    The ROS env reports them from the sim's step answer and odometry (`robot_pose()`,
-    `robot_velocity()`); the in-process env has its simulator at hand.
+    The ROS env reports them from the sim's step answer and odometry, the in-process env
+    from its simulator; both as `robot_pose()` and `robot_velocity()`.
     """
-    if hasattr(env, "robot_pose"):
-        return tuple(env.robot_pose()), tuple(env.robot_velocity())
-    return tuple(env.sim.robot_pose()), tuple(env.sim.robot_velocity())
+    return tuple(env.robot_pose()), tuple(env.robot_velocity())
 
 
 @dataclass

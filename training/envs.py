@@ -262,7 +262,13 @@ class InProcessNavEnv(NavEnvBase):
         )
         return obs_dict(observation), reward, terminated, truncated, info
 
-    # Classical baselines read the raw sensors and the costmap.
+    # Classical baselines read the robot state, the raw sensors and the costmap.
+    def robot_pose(self) -> Tuple[float, float, float]:
+        return tuple(self.sim.robot_pose())
+
+    def robot_velocity(self) -> Tuple[float, float]:
+        return tuple(self.sim.robot_velocity())
+
     def last_scan(self):
         scans = self.sim.laser_readings(self.sim.last_report)
         return scans[-1] if scans else None

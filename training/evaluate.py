@@ -17,8 +17,7 @@ this process (training.envs.InProcessNavEnv); `ros` runs every method through th
 (training.ros_env.RosBridgeNavEnv: a lock-step sim_node and a costmap_node per test set,
 started here, on the master given by `--master-uri` or on a private rosmaster started and
 stopped here). Same seeds, same tasks; every node stops on exit and on Ctrl-C. Needs the
-catkin workspace sourced (`source catkin_ws/devel/setup.bash`). The ppo baseline is
-in-process only (it reads the simulator directly).
+catkin workspace sourced (`source catkin_ws/devel/setup.bash`).
 """
 
 from __future__ import annotations
@@ -381,8 +380,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.master_uri and args.transport != "ros":
         parser.error("--master-uri is for --transport ros")
     if args.transport == "ros":
-        if "ppo" in baselines:
-            parser.error("the ppo baseline reads the simulator directly: --transport inprocess")
         problem = _ros_problem()
         if problem:
             parser.error(f"--transport ros: {problem}")

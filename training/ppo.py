@@ -141,8 +141,10 @@ class ScanHistory:
 
 def goal_velocity_vector(env: Any, lookahead: float) -> np.ndarray:
     """float32 (goal distance, goal angle, v, w): the local goal in polar robot coordinates."""
-    gx, gy = local_goal(env.path, env.sim.robot_pose(), lookahead)
-    v, w = env.sim.robot_velocity()
+    from training.baselines import robot_state
+
+    pose, (v, w) = robot_state(env)  # either transport
+    gx, gy = local_goal(env.path, pose, lookahead)
     return np.array([math.hypot(gx, gy), math.atan2(gy, gx), v, w], dtype=np.float32)
 
 
