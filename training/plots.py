@@ -3,6 +3,10 @@
 Reads the run's `progress.csv` (written by the trainer) and draws, against env steps:
 success / collision / timeout rates over the last episodes, mean episode return, mean
 episode length, and the curriculum stage.
+
+`python -m training.plots RUN_DIR RUN_DIR ... --out PNG [--labels a,b,...] [--until STEPS]`:
+several runs over each other (success, collision and timeout rates), for experiments such
+as the reward scale.
 """
 
 from __future__ import annotations
@@ -55,16 +59,55 @@ def plot_training(progress: Dict[str, np.ndarray], out: Path, title: str = "") -
     plt.close(fig)
 
 
+def plot_comparison(
+    runs: Dict[str, Dict[str, np.ndarray]], out: Path, until: Optional[float] = None
+) -> None:
+    """Rates of several runs against env steps, one colour per run (label -> progress)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    for label, progress in runs.items():
+        keep = progress["step"] <= (until if until is not None else np.inf)
+        steps = progress["step"][keep] / 1000.0
+        for axis, key in zip(axes, ("success_rate", "collision_rate", "timeout_rate")):
+            axis.plot(steps, progress[key][keep], label=label)
+    for axis, name in zip(axes, ("success", "collision", "timeout")):
+        axis.set_ylabel(f"{name} rate (last episodes)")
+        axis.set_ylim(0, 1.02)
+        axis.grid(alpha=0.3)
+    axes[0].legend(loc="upper left")
+    axes[2].set_xlabel("env steps [k]")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.plots", description=__doc__)
-    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("run_dir", type=Path, nargs="+")
     parser.add_argument("--out", type=Path, help="PNG path (default RUN_DIR/training.png)")
+    parser.add_argument("--labels", help="comma list, one per RUN_DIR (several runs)")
+    parser.add_argument("--until", type=float, help="last env step to draw (several runs)")
     args = parser.parse_args(argv)
-    csv_path = args.run_dir / "progress.csv"
-    if not csv_path.is_file():
-        parser.error(f"{csv_path} not found: is {args.run_dir} a training run folder?")
-    out = args.out or args.run_dir / "training.png"
-    plot_training(read_progress(csv_path), out, title=str(args.run_dir))
+    for run_dir in args.run_dir:
+        if not (run_dir / "progress.csv").is_file():
+            parser.error(f"{run_dir}/progress.csv not found: is {run_dir} a training run folder?")
+    if len(args.run_dir) == 1:
+        out = args.out or args.run_dir[0] / "training.png"
+        progress = read_progress(args.run_dir[0] / "progress.csv")
+        plot_training(progress, out, title=str(args.run_dir[0]))
+    else:
+        if args.out is None:
+            parser.error("several runs need --out PNG")
+        labels = args.labels.split(",") if args.labels else [str(d) for d in args.run_dir]
+        if len(labels) != len(args.run_dir):
+            parser.error(f"{len(labels)} labels for {len(args.run_dir)} runs")
+        runs = {lab: read_progress(d / "progress.csv") for lab, d in zip(labels, args.run_dir)}
+        out = args.out
+        plot_comparison(runs, out, args.until)
     print(f"wrote {out}")
     return 0
 
