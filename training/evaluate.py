@@ -353,6 +353,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--noise", default="0", help="comma list of laser noise std [m]")
     parser.add_argument("--backend", default="torch", choices=["torch", "numpy"])
     parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: with other work on the cores a second thread made "
+        "each forward pass 10-20x slower)",
+    )
+    parser.add_argument(
         "--transport",
         default="inprocess",
         choices=TRANSPORTS,
@@ -369,12 +376,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     unknown = sorted(set(sets) - set(TEST_SETS))
     if unknown:
         parser.error(f"unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}")
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    baselines = [b for b in args.baselines.split(",") if b and b != "none"]
     methods: Dict[str, Callable] = {}
+    if args.model or "ppo" in baselines:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.model:
         if not Path(args.model).is_file():
             parser.error(f"model file not found: {args.model}")
         methods["d3qn"] = model_actor(args.model, args.backend)
-    baselines = [b for b in args.baselines.split(",") if b and b != "none"]
     if args.ppo_model and "ppo" not in baselines:
         parser.error("--ppo-model given but ppo is not in --baselines")
     if args.master_uri and args.transport != "ros":
