@@ -433,6 +433,11 @@ def test_bringup_end_to_end_with_the_real_nodes(tmp_path):
     assert match is not None and match.group(2) == "2", log
     metrics = json.loads((out / "metrics.json").read_text())
     assert len(metrics["goals"]) == 2
+    # The shipped model is the default and it is trained: it reaches these two easy goals
+    # (open floor next to the start) with time to spare.
+    assert metrics["model"]["trained"] is True, metrics["model"]
+    assert metrics["model"]["path"].endswith("d3qn.pt")
+    assert [g["state"] for g in metrics["goals"]] == ["SUCCEEDED", "SUCCEEDED"], log
     assert (out / "trajectory.png").stat().st_size > 10_000
     assert not (out / "run.bag.active").exists()
     topics = _bag_topics(out / "run.bag")

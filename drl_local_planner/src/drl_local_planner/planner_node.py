@@ -56,7 +56,7 @@ _PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(_
 
 
 def default_model_file() -> str:
-    return os.path.join(_PACKAGE_DIR, "models", "d3qn_untrained.pt")
+    return os.path.join(_PACKAGE_DIR, "models", "d3qn.pt")
 
 
 @dataclass

@@ -1,0 +1,29 @@
+run_dir: output/ppo/cpu
+total_steps: 400000
+num_envs: 8
+n_steps: 128
+num_minibatches: 4
+update_epochs: 4
+lr: 0.0003
+anneal_lr: false
+gamma: 0.99
+gae_lambda: 0.95
+clip_coef: 0.2
+ent_coef: 0.01
+vf_coef: 0.5
+max_grad_norm: 0.5
+normalize_advantages: true
+reward_scale: 0.01
+beams: 90
+history: 3
+lookahead: 2.0
+seed: 0
+num_threads: 1
+checkpoint_every: 10
+stats_window: 100
+scenario:
+  num_static_obstacles: 12
+  num_moving_obstacles: 3
+  min_goal_distance: 2.0
+  max_goal_distance: 6.0
+env: {}
