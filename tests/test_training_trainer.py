@@ -255,10 +255,10 @@ def test_config_errors_name_the_key(tmp_path, capsys):
     path.write_text("run_dir: x\nd3qn:\n  gama: 0.9\n")
     assert main(["train", str(path)]) == 2
     assert "unknown d3qn key(s): gama" in capsys.readouterr().err
-    for name in ("paper", "cpu", "no_curriculum"):
+    for name in ("paper", "cpu", "no_curriculum", "noise", "cpu_finetune"):
         cfg = TrainConfig.from_yaml(os.path.join("training", "configs", f"{name}.yaml"))
         assert cfg.d3qn.batch_size == {"paper": 1024}.get(name, 64)
-        assert len(cfg.curriculum.stages) == (1 if name == "no_curriculum" else 5)
+        assert len(cfg.curriculum.stages) == (1 if name in ("no_curriculum", "cpu_finetune") else 5)
 
 
 def test_warm_start_takes_weights_and_replay_but_fresh_counters(tmp_path):
