@@ -250,15 +250,17 @@ def _export_model(path: str, agent: D3QNAgent, cfg: TrainConfig, env: Any, meta:
 
 
 def _cut_csv(path: str, step: int) -> None:
-    """Drop rows written after ``step`` by a run that was killed after its last checkpoint."""
+    """Drop rows written after ``step`` by a run that was killed after its last checkpoint.
+
+    For progress.csv and eval.csv alike: the header stays, the first column is the step.
+    """
     if not os.path.exists(path):
         return
     with open(path, newline="", encoding="utf-8") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [r for r in rows[1:] if int(r[0]) <= step]
     out = io.StringIO()
-    writer = csv.DictWriter(out, LOG_COLUMNS)
-    writer.writeheader()
-    writer.writerows(rows)
+    csv.writer(out).writerows(kept)
     _atomic_write_bytes(path, out.getvalue().encode("utf-8"))
 
 
@@ -376,6 +378,12 @@ def train(
 
     last_checkpoint = step if latest is not None else -1
 
+    def run_meta(**extra: Any) -> Dict[str, Any]:
+        """Metadata of an exported network: where in the run it was taken."""
+        meta = {"step": step, "updates": agent.updates, "seed": cfg.seed, "stage": curriculum.stage}
+        meta.update(extra)
+        return meta
+
     def checkpoint() -> None:
         nonlocal last_checkpoint
         if last_checkpoint == step:
@@ -385,8 +393,7 @@ def train(
         tmp = os.path.join(ckpt_root, "." + name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         os.makedirs(tmp)
-        meta = {"step": step, "updates": agent.updates, "seed": cfg.seed, "stage": curriculum.stage}
-        _export_model(os.path.join(tmp, "model.pt"), agent, cfg, env, meta, "float32")
+        _export_model(os.path.join(tmp, "model.pt"), agent, cfg, env, run_meta(), "float32")
         state = {
             "config": cfg.to_dict(),
             "agent": agent.state_dict(),
@@ -454,7 +461,7 @@ def train(
 
     eval_path = os.path.join(run_dir, "eval.csv")
     if latest is not None:
-        _cut_eval_csv(eval_path, step)
+        _cut_csv(eval_path, step)
 
     def validate() -> None:
         nonlocal best_eval
@@ -463,8 +470,7 @@ def train(
         improved = score > best_eval
         if improved:
             best_eval = score
-            meta = {"step": step, "updates": agent.updates, "seed": cfg.seed,
-                    "stage": curriculum.stage, "validation_success": rates}  # fmt: skip
+            meta = run_meta(validation_success=rates)
             _export_model(
                 os.path.join(run_dir, "model_best_fp16.pt"), agent, cfg, env, meta, "float16"
             )
@@ -532,9 +538,8 @@ def train(
         if not rows or rows[-1]["step"] != step:
             log_row()
         checkpoint()
-        meta = {"step": step, "updates": agent.updates, "seed": cfg.seed, "stage": curriculum.stage}
         _export_model(
-            os.path.join(run_dir, "model_final_fp16.pt"), agent, cfg, env, meta, "float16"
+            os.path.join(run_dir, "model_final_fp16.pt"), agent, cfg, env, run_meta(), "float16"
         )
     finally:
         if bar is not None:
@@ -574,7 +579,7 @@ def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
     from training.evaluate import make_env, run_episodes
 
     def act(env: Any, obs: Mapping[str, np.ndarray]):
-        q = agent.q_values(obs["maps"][None].astype(np.float32), obs["vector"][None])
+        q = agent.q_values(obs["maps"][None], obs["vector"][None])
         return "action", int(np.argmax(q[0]))
 
     seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
@@ -589,17 +594,6 @@ def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
         rates[name] = float(np.mean([r["success"] for r in records]))
     agent.online.train()
     return rates
-
-
-def _cut_eval_csv(path: str, step: int) -> None:
-    if not os.path.exists(path):
-        return
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
-    kept = rows[:1] + [r for r in rows[1:] if int(r[0]) <= step]
-    out = io.StringIO()
-    csv.writer(out).writerows(kept)
-    _atomic_write_bytes(path, out.getvalue().encode("utf-8"))
 
 
 def _replay_shape(env: Any) -> Dict[str, int]:
