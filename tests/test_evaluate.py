@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -77,6 +78,34 @@ def test_cli_refuses_what_the_ros_transport_cannot_do(tmp_path, capsys):
         ev.main(["--baselines", "vfh", "--master-uri", "http://127.0.0.1:11311/"])
     assert "--master-uri is for --transport ros" in capsys.readouterr().err
 
+
+def test_model_names_default_and_refusals():
+    assert ev.model_names([], None, []) == []
+    assert ev.model_names(["a.pt"], None, []) == ["d3qn"]
+    assert ev.model_names(["a.pt", "b.pt"], None, []) == ["d3qn_1", "d3qn_2"]
+    assert ev.model_names(["a.pt", "b.pt"], "clean,noisy", ["vfh"]) == ["clean", "noisy"]
+    assert "2 name(s) for 1 MODEL(s)" in ev.model_names(["a.pt"], "x,y", [])
+    assert "used twice" in ev.model_names(["a.pt", "b.pt"], "x,x", [])
+    assert "vfh used twice" in ev.model_names(["a.pt"], "vfh", ["vfh"])
+    assert "non-empty" in ev.model_names(["a.pt"], " ", [])
+
+
+def test_cli_runs_several_models_on_the_same_tasks(tmp_path, capsys):
+    out = tmp_path / "table.json"
+    rc = ev.main(
+        [str(UNTRAINED), str(UNTRAINED), "--names", "first,second", "--baselines", "none",
+         "--sets", "static", "--episodes", "2", "--json", str(out)]
+    )
+    assert rc == 0
+    rows = json.loads(out.read_text())
+    assert [r["method"] for r in rows] == ["first", "second"]
+    # One network twice on one seeded task list: the two rows are the same numbers.
+    assert {k: v for k, v in rows[0].items() if k != "method"} == {
+        k: v for k, v in rows[1].items() if k != "method"
+    }
+    with pytest.raises(SystemExit):
+        ev.main([str(UNTRAINED), "--names", "a,b", "--baselines", "none"])
+    assert "--names gives 2 name(s) for 1 MODEL(s)" in capsys.readouterr().err
 
 # --- the two transports on the same tasks ---------------------------------------------------
 

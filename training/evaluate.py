@@ -6,8 +6,10 @@ Test sets (seeded, the same for every method):
   matches the paper's count);
 - `moving`: the same with 4 people walking among the obstacles.
 
-Methods: the model (greedy D3QN, any checkpoint), `vfh` and `dwa` (training.baselines),
-`ppo` (greedy PPO scan policy, training.ppo; `--baselines ...,ppo --ppo-model PATH`).
+Methods: each MODEL (greedy D3QN, any checkpoint; several at once with `--names a,b` to name
+their rows, e.g. a model trained with noise beside one trained without), `vfh` and `dwa`
+(training.baselines), `ppo` (greedy PPO scan policy, training.ppo; `--baselines ...,ppo
+--ppo-model PATH`).
 Metrics (the paper's four, plus two): E_r (mean episode return), success rate, reach steps
 (mean steps of successful episodes), mean |delta w| per step (rad/s), collision rate,
 timeout rate. `--noise 0,0.1,0.2,0.3` adds the laser-noise sweep (Fig. 6) and a PNG.
@@ -294,6 +296,21 @@ def plot_noise(rows: List[Metrics], path: Path) -> None:
     plt.close(fig)
 
 
+def model_names(models: List[str], names: Optional[str], baselines: List[str]):
+    """The table names of the MODELs, or a string that says what is wrong with --names."""
+    if names is None:
+        return ["d3qn"] if len(models) == 1 else [f"d3qn_{i + 1}" for i in range(len(models))]
+    given = [n.strip() for n in names.split(",")]
+    if len(given) != len(models):
+        return f"--names gives {len(given)} name(s) for {len(models)} MODEL(s)"
+    if any(not n or any(c.isspace() for c in n) for n in given):
+        return f"--names: every name must be non-empty and without spaces, got {names!r}"
+    clash = sorted({n for n in given if given.count(n) > 1 or n in baselines})
+    if clash:
+        return f"--names: {', '.join(clash)} used twice (names must differ from each other and the baselines)"
+    return given
+
+
 def _ros_problem() -> Optional[str]:
     """Why the ROS transport cannot start here, or None."""
     hint = "source catkin_ws/devel/setup.bash (after `make setup`)"
@@ -340,7 +357,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("model", nargs="?", help="checkpoint to evaluate (omit: baselines only)")
+    parser.add_argument(
+        "models",
+        nargs="*",
+        metavar="MODEL",
+        help="D3QN checkpoint(s) to evaluate on the same tasks (omit: baselines only)",
+    )
+    parser.add_argument(
+        "--names",
+        help="comma list of table names for the MODELs (default: d3qn for one model; "
+        "d3qn_1, d3qn_2, ... for several)",
+    )
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument(
         "--seed", type=int, default=100_000, help="first test seed (kept apart from training seeds)"
@@ -380,14 +407,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error(f"--threads must be >= 1, got {args.threads}")
     baselines = [b for b in args.baselines.split(",") if b and b != "none"]
     methods: Dict[str, Callable] = {}
-    if args.model or "ppo" in baselines:
+    names = model_names(args.models, args.names, baselines)
+    if isinstance(names, str):
+        parser.error(names)
+    if args.models or "ppo" in baselines:
         import torch
 
         torch.set_num_threads(args.threads)
-    if args.model:
-        if not Path(args.model).is_file():
-            parser.error(f"model file not found: {args.model}")
-        methods["d3qn"] = model_actor(args.model, args.backend)
+    for name, model in zip(names, args.models):
+        if not Path(model).is_file():
+            parser.error(f"model file not found: {model}")
+        methods[name] = model_actor(model, args.backend)
     if args.ppo_model and "ppo" not in baselines:
         parser.error("--ppo-model given but ppo is not in --baselines")
     if args.master_uri and args.transport != "ros":
