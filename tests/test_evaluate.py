@@ -93,8 +93,20 @@ def test_model_names_default_and_refusals():
 def test_cli_runs_several_models_on_the_same_tasks(tmp_path, capsys):
     out = tmp_path / "table.json"
     rc = ev.main(
-        [str(UNTRAINED), str(UNTRAINED), "--names", "first,second", "--baselines", "none",
-         "--sets", "static", "--episodes", "2", "--json", str(out)]
+        [
+            str(UNTRAINED),
+            str(UNTRAINED),
+            "--names",
+            "first,second",
+            "--baselines",
+            "none",
+            "--sets",
+            "static",
+            "--episodes",
+            "2",
+            "--json",
+            str(out),
+        ]
     )
     assert rc == 0
     rows = json.loads(out.read_text())
@@ -106,6 +118,7 @@ def test_cli_runs_several_models_on_the_same_tasks(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ev.main([str(UNTRAINED), "--names", "a,b", "--baselines", "none"])
     assert "--names gives 2 name(s) for 1 MODEL(s)" in capsys.readouterr().err
+
 
 # --- the two transports on the same tasks ---------------------------------------------------
 

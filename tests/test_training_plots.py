@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import pytest
 
-from training.plots import main
+from training.plots import main, parse_rename, read_sweeps
 from training.trainer import LOG_COLUMNS
 
 
@@ -36,3 +37,55 @@ def test_one_run_and_a_comparison_are_drawn(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(a), str(tmp_path / "missing"), "--out", str(out)])
     assert "missing/progress.csv not found" in capsys.readouterr().err
+
+
+def write_table(path, rows):
+    path.write_text(json.dumps([dict(ROW, **r) for r in rows]))
+    return path
+
+
+ROW = {
+    "method": "d3qn",
+    "test_set": "static",
+    "episodes": 10,
+    "expected_return": 0.0,
+    "success_rate": 0.5,
+    "reach_steps": 40.0,
+    "mean_abs_delta_w": 0.1,
+    "collision_rate": 0.1,
+    "timeout_rate": 0.4,
+    "noise_std": 0.0,
+    "transport": "inprocess",
+}
+
+
+def test_noise_sweeps_of_several_tables_are_drawn_in_one_figure(tmp_path, capsys):
+    old = write_table(
+        tmp_path / "old.json", [{"noise_std": 0.0}, {"noise_std": 0.1, "success_rate": 0.4}]
+    )
+    same = write_table(tmp_path / "same.json", [{"noise_std": 0.0}])
+    new = write_table(
+        tmp_path / "new.json", [{"method": "noisy"}, {"method": "noisy", "noise_std": 0.1}]
+    )
+    out = tmp_path / "sweep.png"
+    # Two tables with a d3qn row at noise 0: one (method, set, noise) twice is refused ...
+    with pytest.raises(SystemExit):
+        main(["--sweep", str(old), str(same), "--out", str(out)])
+    assert "d3qn on static at noise 0.0 is also in" in capsys.readouterr().err
+    # ... a newer table with its own --names joins an older one, renamed for the legend.
+    rows = read_sweeps([old, new], parse_rename("d3qn=shipped"))
+    assert sorted((r.method, r.noise_std, r.success_rate) for r in rows) == [
+        ("noisy", 0.0, 0.5),
+        ("noisy", 0.1, 0.5),
+        ("shipped", 0.0, 0.5),
+        ("shipped", 0.1, 0.4),
+    ]
+    assert main(["--sweep", str(old), str(new), "--rename", "d3qn=shipped", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="'x' is not OLD=NEW"):
+        parse_rename("x")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"method": "d3qn"}')
+    with pytest.raises(SystemExit):
+        main(["--sweep", str(bad), "--out", str(out)])
+    assert "expected a list of rows" in capsys.readouterr().err

@@ -307,7 +307,10 @@ def model_names(models: List[str], names: Optional[str], baselines: List[str]):
         return f"--names: every name must be non-empty and without spaces, got {names!r}"
     clash = sorted({n for n in given if given.count(n) > 1 or n in baselines})
     if clash:
-        return f"--names: {', '.join(clash)} used twice (names must differ from each other and the baselines)"
+        return (
+            f"--names: {', '.join(clash)} used twice "
+            "(names must differ from each other and from the baselines)"
+        )
     return given
 
 

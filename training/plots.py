@@ -7,17 +7,27 @@ episode length, and the curriculum stage.
 `python -m training.plots RUN_DIR RUN_DIR ... --out PNG [--labels a,b,...] [--until STEPS]`:
 several runs over each other (success, collision and timeout rates), for experiments such
 as the reward scale.
+
+`python -m training.plots --sweep TABLE.json TABLE.json ... --out PNG [--rename old=new,...]`:
+reach rate against laser noise (paper Fig. 6) from the `--json` tables of several
+`training.evaluate --noise ...` calls, e.g. a new model's sweep beside an earlier one on the
+same seeds. A (method, set, noise) row given twice is refused; `--rename` gives a method of
+the tables a clearer legend name.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import TYPE_CHECKING, Dict, List, Optional
 
 import numpy as np
+
+if TYPE_CHECKING:  # the simulator stack: imported only where a sweep is drawn
+    from training.evaluate import Metrics
 
 
 def read_progress(path: Path) -> Dict[str, np.ndarray]:
@@ -85,13 +95,80 @@ def plot_comparison(
     plt.close(fig)
 
 
+def parse_rename(text: Optional[str]) -> Dict[str, str]:
+    """`old=new,old2=new2` -> {old: new}; a malformed pair raises ValueError naming it."""
+    mapping: Dict[str, str] = {}
+    for pair in (text or "").split(","):
+        if not pair.strip():
+            continue
+        old, sep, new = pair.partition("=")
+        if not sep or not old.strip() or not new.strip():
+            raise ValueError(f"--rename: {pair!r} is not OLD=NEW")
+        mapping[old.strip()] = new.strip()
+    return mapping
+
+
+def read_sweeps(paths: List[Path], rename: Dict[str, str]) -> List[Metrics]:
+    """The rows of several evaluate --json tables, renamed, each (method, set, noise) once."""
+    from training.evaluate import Metrics
+
+    rows: List[Metrics] = []
+    seen: Dict[tuple, Path] = {}
+    for path in paths:
+        try:
+            table = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable evaluate --json table ({exc})") from exc
+        if not isinstance(table, list):
+            raise ValueError(
+                f"{path}: expected a list of rows (python -m training.evaluate --json)"
+            )
+        for i, entry in enumerate(table):
+            try:
+                row = Metrics(**entry)
+            except TypeError as exc:
+                raise ValueError(f"{path}: row {i} is not an evaluate row ({exc})") from exc
+            row.method = rename.get(row.method, row.method)
+            key = (row.method, row.test_set, float(row.noise_std))
+            if key in seen:
+                raise ValueError(
+                    f"{path}: {row.method} on {row.test_set} at noise {row.noise_std} is also in "
+                    f"{seen[key]}; --rename one of them"
+                )
+            seen[key] = path
+            rows.append(row)
+    if not rows:
+        raise ValueError("no rows in the given tables")
+    return rows
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.plots", description=__doc__)
-    parser.add_argument("run_dir", type=Path, nargs="+")
+    parser.add_argument("run_dir", type=Path, nargs="*")
+    parser.add_argument(
+        "--sweep", type=Path, nargs="+", help="evaluate --json tables: reach rate against noise"
+    )
+    parser.add_argument("--rename", help="with --sweep: old=new,... method names for the legend")
     parser.add_argument("--out", type=Path, help="PNG path (default RUN_DIR/training.png)")
     parser.add_argument("--labels", help="comma list, one per RUN_DIR (several runs)")
     parser.add_argument("--until", type=float, help="last env step to draw (several runs)")
     args = parser.parse_args(argv)
+    if args.sweep:
+        if args.run_dir or args.out is None:
+            parser.error("--sweep takes evaluate tables only, and --out PNG")
+        try:
+            rows = read_sweeps(args.sweep, parse_rename(args.rename))
+        except ValueError as exc:
+            parser.error(str(exc))
+        from training.evaluate import plot_noise
+
+        plot_noise(rows, args.out)
+        print(f"wrote {args.out}")
+        return 0
+    if args.rename:
+        parser.error("--rename is for --sweep")
+    if not args.run_dir:
+        parser.error("give RUN_DIR(s), or --sweep TABLE.json ...")
     for run_dir in args.run_dir:
         if not (run_dir / "progress.csv").is_file():
             parser.error(f"{run_dir}/progress.csv not found: is {run_dir} a training run folder?")
