@@ -248,7 +248,7 @@ def evaluate(
 
 
 HEADER = (
-    f"{'method':<12}{'set':<8}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
+    f"{'method':<18}{'set':<8}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
     f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'t/out':>7}"
 )
 
@@ -265,7 +265,7 @@ def format_title(transport: str) -> str:
 
 def format_row(m: Metrics) -> str:
     return (
-        f"{m.method:<12}{m.test_set:<8}{m.noise_std:>6.2f}{m.episodes:>6d}"
+        f"{m.method + ' ':<18}{m.test_set:<8}{m.noise_std:>6.2f}{m.episodes:>6d}"
         f"{m.expected_return:>9.1f}{m.success_rate:>9.3f}{m.reach_steps:>7.1f}"
         f"{m.mean_abs_delta_w:>7.3f}{m.collision_rate:>7.3f}{m.timeout_rate:>7.3f}"
     )
