@@ -58,6 +58,8 @@ def test_summarize_hand_computed_row():
 def test_summarize_without_successes_and_without_episodes():
     row = ev.summarize("d3qn", "moving", [record(-1500.0, False, 300, False, True, 0.4)])
     assert math.isnan(row.reach_steps)
+    # --json writes it as null: strict JSON readers refuse NaN.
+    assert json.loads(json.dumps(ev.json_row(row), allow_nan=False))["reach_steps"] is None
     assert row.success_rate == 0.0 and row.timeout_rate == 1.0
     assert row.transport == "inprocess"
     with pytest.raises(ValueError, match="no episodes"):

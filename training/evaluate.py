@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -271,26 +272,38 @@ def format_row(m: Metrics) -> str:
     )
 
 
+def json_row(m: Metrics) -> Dict:
+    """A row for --json: a metric without episodes to average (reach steps of a method that
+    never arrived) is null, not the NaN that strict JSON readers refuse."""
+    return {
+        k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(m).items()
+    }
+
+
 def plot_noise(rows: List[Metrics], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for method, test_set in sorted({(r.method, r.test_set) for r in rows}):
+    lines = sorted({(r.method, r.test_set) for r in rows})
+    one_set = len({test_set for _, test_set in lines}) == 1
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for method, test_set in lines:
         pts = sorted(
             (r.noise_std, r.success_rate)
             for r in rows
             if r.method == method and r.test_set == test_set
         )
-        ax.plot(*zip(*pts), marker="o", label=f"{method} ({test_set})")
+        ax.plot(*zip(*pts), marker="o", label=method if one_set else f"{method} ({test_set})")
     ax.set_xlabel("laser noise std [m]")
     ax.set_ylabel("reach rate")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("Reach rate against laser noise")
+    # Beside the axes, not over them: the lines of a sweep often cross in the middle.
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    only = f", {lines[0][1]} set" if one_set and lines else ""
+    ax.set_title(f"Reach rate against laser noise{only}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -467,7 +480,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     for row in rows:
         print(format_row(row))
     if args.json:
-        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+        args.json.write_text(json.dumps([json_row(r) for r in rows], indent=2, allow_nan=False))
     if args.png:
         plot_noise(rows, args.png)
     return 0
