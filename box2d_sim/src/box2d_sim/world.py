@@ -113,6 +113,12 @@ class StepReport:
     readings: Dict[str, Dict[str, list]]
 
 
+def first_edge_indices(polygons: List[np.ndarray]) -> np.ndarray:
+    """Index of each polygon's first edge among all polygons' edges, in order (int64)."""
+    sizes = [p.shape[0] for p in polygons]
+    return np.cumsum([0, *sizes[:-1]])[: len(sizes)].astype(np.int64)
+
+
 @dataclass
 class StaticGeometry:
     """Static world geometry as flat numpy arrays (what the lidar and the raster need).
@@ -131,8 +137,7 @@ class StaticGeometry:
 
     def __post_init__(self) -> None:
         if self.polygon_starts is None:
-            sizes = [p.shape[0] for p in self.polygons]
-            self.polygon_starts = np.cumsum([0, *sizes[:-1]]).astype(np.int64)
+            self.polygon_starts = first_edge_indices(self.polygons)
 
     def segments(self) -> np.ndarray:
         """(N, 4) array of x0, y0, x1, y1."""
@@ -478,13 +483,13 @@ class World:
                     circles.append((c[0], c[1], shape.radius))
                 elif isinstance(shape, b2.polygonShape):
                     polygons.append(np.array([tuple(xf * v) for v in shape.vertices]))
-        sizes = np.array([p.shape[0] for p in polygons], dtype=np.int64)
-        first = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        first = first_edge_indices(polygons)
         if polygons:
             starts = np.concatenate(polygons)
             # Each edge ends at the next vertex of its own polygon (the last one at the first).
             nxt = np.arange(1, starts.shape[0] + 1)
-            nxt[first + sizes - 1] = first
+            # A polygon's last edge lies just before the next polygon's first one.
+            nxt[np.append(first[1:], starts.shape[0]) - 1] = first
             ends = starts[nxt]
         else:
             starts = ends = np.zeros((0, 2))

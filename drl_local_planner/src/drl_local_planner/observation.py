@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
@@ -279,7 +279,7 @@ def _egocentric(
     robot_pose: np.ndarray,
     cfg: ObservationConfig,
     lut: np.ndarray,
-    mask: Union[np.ndarray, _Footprint],
+    footprint: _Footprint,
 ) -> np.ndarray:
     m = _grid_affine(resolution, origin_xy, robot_pose, cfg)
     codes = cv2.warpAffine(
@@ -292,11 +292,7 @@ def _egocentric(
     )
     # cv2.LUT is a plain table lookup like lut[codes], without numpy's index conversion.
     out = cv2.LUT(codes, lut)
-    if isinstance(mask, _Footprint):
-        flat = out.reshape(-1)
-        flat[mask.pixels] = mask.lut[codes.reshape(-1)[mask.pixels]]
-    else:
-        out[mask] = np.maximum(out[mask], np.float32(cfg.footprint_value))
+    out.reshape(-1)[footprint.pixels] = footprint.lut[codes.reshape(-1)[footprint.pixels]]
     return out
 
 
@@ -329,7 +325,8 @@ def egocentric_map(
         raise ObservationError(f"resolution must be > 0, got {res}")
     origin = _finite_vector(origin_xy, 2, "origin")
     pose = _finite_vector(robot_pose, 3, "robot_pose")
-    return _egocentric(arr, res, origin, pose, cfg, _value_lut(cfg), footprint_mask(cfg))
+    lut = _value_lut(cfg)
+    return _egocentric(arr, res, origin, pose, cfg, lut, _Footprint(footprint_mask(cfg), lut, cfg))
 
 
 # --------------------------------------------------------------------------- local goal
@@ -436,8 +433,7 @@ class ObservationBuilder:
     def __init__(self, cfg: Optional[ObservationConfig] = None) -> None:
         self.cfg = cfg or ObservationConfig()
         self._lut = _value_lut(self.cfg)
-        self._mask = footprint_mask(self.cfg)
-        self._footprint = _Footprint(self._mask, self._lut, self.cfg)
+        self._footprint = _Footprint(footprint_mask(self.cfg), self._lut, self.cfg)
         self._frames: Deque[np.ndarray] = deque(maxlen=self.cfg.history)
         # The last path seen (its bytes), checked, with its geometry: a plan stays the same for
         # many control periods, so it is validated and measured once.
