@@ -51,10 +51,15 @@ def test_epsilon_and_beta_schedules():
     assert epsilon_at(50, cfg) == pytest.approx(0.55)
     assert epsilon_at(100, cfg) == pytest.approx(0.1)
     assert epsilon_at(10_000, cfg) == pytest.approx(0.1)
-    assert beta_at(0, cfg, 200) == pytest.approx(0.4)
-    assert beta_at(100, cfg, 200) == pytest.approx(0.7)
-    assert beta_at(500, cfg, 200) == 1.0
-    assert beta_at(50, D3QNConfig(per_beta_steps=100), 10**9) == pytest.approx(0.7)
+    cfg = D3QNConfig(per_beta_start=0.4, per_beta_steps=200)
+    assert beta_at(0, cfg) == pytest.approx(0.4)
+    assert beta_at(100, cfg) == pytest.approx(0.7)
+    assert beta_at(200, cfg) == 1.0
+    assert beta_at(500, cfg) == 1.0
+    assert D3QNConfig().per_beta_steps == 1_000_000
+    for bad in (None, 0, 1.5, True):
+        with pytest.raises(D3QNConfigError, match="per_beta_steps"):
+            D3QNConfig(per_beta_steps=bad)
 
 
 def test_config_from_yaml_rejects_unknown_keys_and_bad_values(tmp_path):

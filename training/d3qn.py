@@ -65,8 +65,11 @@ class D3QNConfig:
     """Priority exponent (Schaul et al.: 0.6 for proportional PER)."""
     per_beta_start: float = 0.4
     """IS exponent at step 0, annealed linearly to 1."""
-    per_beta_steps: Optional[int] = None
-    """Env transitions over which beta reaches 1 (None: the run's total_steps)."""
+    per_beta_steps: int = 1_000_000
+    """Env transitions over which beta rises linearly to 1, then stays there. Its own key, not
+    the run's total_steps, so extending a run (``--total-steps`` on ``--resume``) does not
+    change the schedule. The default is TrainConfig's default total_steps; each shipped
+    config names its own."""
     per_eps: float = 1e-6
     """Added to |td| so no transition gets priority 0."""
     grad_clip: float = 10.0
@@ -80,7 +83,7 @@ class D3QNConfig:
 
     def __post_init__(self) -> None:
         positive_int = ("batch_size", "replay_capacity", "train_every", "target_sync_every")
-        for name in (*positive_int, "epsilon_decay_steps", "num_threads"):
+        for name in (*positive_int, "epsilon_decay_steps", "per_beta_steps", "num_threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise D3QNConfigError(f"d3qn {name} must be a positive integer, got {value!r}")
@@ -90,12 +93,6 @@ class D3QNConfig:
             )
         if self.learning_starts < 0:
             raise D3QNConfigError(f"d3qn learning_starts must be >= 0, got {self.learning_starts}")
-        if self.per_beta_steps is not None and (
-            not isinstance(self.per_beta_steps, int) or self.per_beta_steps < 1
-        ):
-            raise D3QNConfigError(
-                f"d3qn per_beta_steps must be None or >= 1, got {self.per_beta_steps!r}"
-            )
         if not isinstance(self.double, bool):
             raise D3QNConfigError(f"d3qn double must be true or false, got {self.double!r}")
         ranges = {
@@ -167,10 +164,9 @@ def epsilon_at(step: int, cfg: D3QNConfig) -> float:
     return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
 
 
-def beta_at(step: int, cfg: D3QNConfig, total_steps: int) -> float:
-    """IS exponent: linear from per_beta_start to 1 over per_beta_steps (or total_steps)."""
-    horizon = cfg.per_beta_steps or max(int(total_steps), 1)
-    frac = min(max(step, 0) / horizon, 1.0)
+def beta_at(step: int, cfg: D3QNConfig) -> float:
+    """IS exponent: linear from per_beta_start at step 0 to 1 at per_beta_steps, then flat."""
+    frac = min(max(step, 0) / cfg.per_beta_steps, 1.0)
     return cfg.per_beta_start + frac * (1.0 - cfg.per_beta_start)
 
 

@@ -440,7 +440,7 @@ def train(
             "mean_return": rate("return"),
             "mean_length": rate("length"),
             "epsilon": epsilon_at(step, d),
-            "beta": beta_at(step, d, cfg.total_steps),
+            "beta": beta_at(step, d),
             "stage": curriculum.stage,
             "updates": agent.updates,
             "loss": mean("loss"),
@@ -515,7 +515,7 @@ def train(
                 pending_updates += cfg.num_envs
                 while pending_updates >= d.train_every:
                     pending_updates -= d.train_every
-                    batch = replay.sample(d.batch_size, beta_at(step, d, cfg.total_steps))
+                    batch = replay.sample(d.batch_size, beta_at(step, d))
                     out = agent.update(batch)
                     replay.update_priorities(batch.indices, out["td_errors"])
                     agent.maybe_sync_target()

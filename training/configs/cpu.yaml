@@ -23,6 +23,7 @@ d3qn:
   epsilon_decay_steps: 50000
   per_alpha: 0.6
   per_beta_start: 0.4
+  per_beta_steps: 300000  # = total_steps: the horizon beta had when it followed total_steps
   per_eps: 1.0e-6
   grad_clip: 10.0
   double: true
