@@ -11,7 +11,7 @@ from map_msgs.msg import OccupancyGridUpdate
 from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import LaserScan
 
-from drl_local_planner.params import ParamError, load_params
+from box2d_sim.config import ConfigError, load_dataclass
 from drl_local_planner.ros_grid import (
     Grid,
     GridError,
@@ -260,21 +260,21 @@ def test_malformed_scan_is_rejected(fields, match):
 # --- params ----------------------------------------------------------------------------------
 
 
-def test_load_params_names_unknown_and_bad_keys():
+def test_load_dataclass_names_unknown_and_bad_keys():
     from drl_local_planner.costmap_node import CostmapNodeParams
 
-    params = load_params(CostmapNodeParams, {"sensors": ["a", "b"], "width": 4}, "~")
+    params = load_dataclass(CostmapNodeParams, {"sensors": ["a", "b"], "width": 4}, "~")
     assert params.sensors == ["a", "b"] and params.width == 4.0
     assert params.costmap_config().width_cells == 40
-    with pytest.raises(ParamError, match="~robot_raduis: unknown parameter"):
-        load_params(CostmapNodeParams, {"robot_raduis": 0.3}, "~")
-    with pytest.raises(ParamError, match="~resolution: expected a number"):
-        load_params(CostmapNodeParams, {"resolution": "fine"}, "~")
-    with pytest.raises(ParamError, match=r"~sensors\[1\]: expected a string"):
-        load_params(CostmapNodeParams, {"sensors": ["scan", 3]}, "~")
-    with pytest.raises(ParamError, match=r"~width .* multiple of resolution"):
-        load_params(CostmapNodeParams, {"width": 6.05}, "~")
-    with pytest.raises(ParamError, match="~sensor_timeout: must be finite and > 0"):
-        load_params(CostmapNodeParams, {"sensor_timeout": 0.0}, "~")
-    with pytest.raises(ParamError, match="~footprint"):
-        load_params(CostmapNodeParams, {"footprint": [[0.1, 0.1], [0.2]]}, "~")
+    with pytest.raises(ConfigError, match="~robot_raduis: unknown key"):
+        load_dataclass(CostmapNodeParams, {"robot_raduis": 0.3}, "~")
+    with pytest.raises(ConfigError, match="~resolution: expected a number"):
+        load_dataclass(CostmapNodeParams, {"resolution": "fine"}, "~")
+    with pytest.raises(ConfigError, match=r"~sensors\[1\]: expected a string"):
+        load_dataclass(CostmapNodeParams, {"sensors": ["scan", 3]}, "~")
+    with pytest.raises(ConfigError, match=r"~width .* multiple of resolution"):
+        load_dataclass(CostmapNodeParams, {"width": 6.05}, "~")
+    with pytest.raises(ConfigError, match="~sensor_timeout: must be finite and > 0"):
+        load_dataclass(CostmapNodeParams, {"sensor_timeout": 0.0}, "~")
+    with pytest.raises(ConfigError, match="~footprint"):
+        load_dataclass(CostmapNodeParams, {"footprint": [[0.1, 0.1], [0.2]]}, "~")

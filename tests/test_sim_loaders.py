@@ -66,13 +66,13 @@ def test_load_dataclass_builds_nested_and_accepts_int_for_float():
     [
         ({"name": "a", "nmae": 1}, r"p\.nmae: unknown key"),
         ({}, r"p\.name: required key is missing"),
-        ({"name": 3}, r"p\.name: expected str"),
-        ({"name": "a", "inner": {"radius": "big"}}, r"p\.inner\.radius: expected float"),
+        ({"name": 3}, r"p\.name: expected a string"),
+        ({"name": "a", "inner": {"radius": "big"}}, r"p\.inner\.radius: expected a number"),
         ({"name": "a", "inner": {"radius": -1.0}}, r"p\.inner\.radius: must be > 0"),
-        ({"name": "a", "inner": {"radius": True}}, r"p\.inner\.radius: expected float"),
+        ({"name": "a", "inner": {"radius": True}}, r"p\.inner\.radius: expected a number"),
         ({"name": "a", "pair": [1.0]}, r"p\.pair: expected 2 values"),
-        ({"name": "a", "sizes": [1.0, "x"]}, r"p\.sizes\[1\]: expected float"),
-        ({"name": "a", "flag": 1}, r"p\.flag: expected bool"),
+        ({"name": "a", "sizes": [1.0, "x"]}, r"p\.sizes\[1\]: expected a number"),
+        ({"name": "a", "flag": 1}, r"p\.flag: expected true or false"),
         ("not a mapping", r"p: expected a mapping"),
     ],
 )
@@ -133,7 +133,7 @@ def test_model_from_dict_with_polygon_footprint():
         ),
         (
             "footprint: {type: circle, radius: 0.2}\nplugins:\n  - {type: lidar, beams: many}\n",
-            r"model\.yaml\.plugins\[0\]\.beams: expected int",
+            r"model\.yaml\.plugins\[0\]\.beams: expected an integer",
         ),
         (
             "footprint: {type: circle, radius: 0.2}\nplugins:\n  - {type: lidar, range_max: -1}\n",

@@ -1,9 +1,17 @@
-"""Typed configuration: build dataclasses from plain dicts (YAML, rosparam) strictly.
+"""Typed configuration for both packages: build a dataclass from a plain mapping, strictly.
 
-Every component declares its settings as a dataclass with defaults. `load_dataclass`
-refuses keys nobody reads, missing required keys and values of the wrong type, and names
-the offending key as `where.key`, so a typo in a YAML file fails at start-up instead of
-silently falling back to a default.
+Every component (a node's private parameters, a world file's entries, a training config
+block) declares its settings as a dataclass with defaults and a docstring per field.
+``load_dataclass(NodeParams, rospy.get_param("~", {}), where="~")`` (or the same call on a
+YAML mapping or parsed CLI options) refuses keys nobody reads, missing required keys and
+values of the wrong type, and names the offending key from the top (``~robot_radius``,
+``world.yaml.obstacles[0].colour``, ``env.reward.arival``), so ``_robot_raduis:=0.3`` or a
+typo in a YAML file stops the program at start-up instead of silently running with a
+default.
+
+It lives in box2d_sim because drl_local_planner already depends on box2d_sim (not the other
+way round); it imports neither rospy nor Box2D, so a robot running only the planner pays
+nothing for it.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ from typing import Any, Dict, Mapping, Type, TypeVar
 
 from box2d_sim.errors import ConfigError
 
-__all__ = ["check", "load_dataclass"]
+__all__ = ["ConfigError", "check", "join_key", "load_dataclass"]
 
 T = TypeVar("T")
 
@@ -23,44 +31,66 @@ _NoneType = type(None)
 
 
 def check(condition: bool, field: str, message: str) -> None:
-    """Raise ConfigError('field: message') unless `condition`; for `__post_init__` checks."""
+    """Raise ConfigError('field: message') unless `condition`; for `__post_init__` checks.
+
+    :func:`load_dataclass` puts the dataclass' own `where` in front of `field`.
+    """
     if not condition:
         raise ConfigError(f"{field}: {message}")
 
 
-def load_dataclass(cls: Type[T], data: Any, where: str) -> T:
-    """Build dataclass `cls` from the mapping `data`; `where` prefixes error messages."""
+def join_key(where: str, key: str) -> str:
+    """The full name of `key` inside `where`: ``~`` + ``mode`` -> ``~mode``, else dotted."""
+    if not where:
+        return key
+    return f"{where}{key}" if where.endswith(("~", "/")) else f"{where}.{key}"
+
+
+def load_dataclass(cls: Type[T], data: Any, where: str = "") -> T:
+    """Build dataclass `cls` from the mapping `data`; errors are ConfigError naming the key.
+
+    `where` names the mapping (``~`` for private rosparams, a file name, ``env.sim``); every
+    message starts with the full key. Supported field annotations: ``float`` (ints accepted;
+    bools and NaN refused), ``int``, ``bool``, ``str``, ``List[X]``, ``Tuple[X, ...]``,
+    ``Tuple[X, Y]``, ``Dict[K, V]``, ``Optional[X]``, ``Union``, nested dataclasses, ``Any``.
+    ``None`` for `data` means "all defaults". An error from the dataclass' ``__post_init__``
+    is re-raised as ConfigError with `where` in front, unless its message already starts
+    with `where` (a node that writes ``~backend must be ...`` itself).
+    """
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{where}: expected a mapping, got {_describe(data)}")
+        raise ConfigError(f"{where or 'config'}: expected a mapping, got {_describe(data)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(str(k) for k in data if k not in fields)
     if unknown:
         raise ConfigError(
-            f"{where}.{unknown[0]}: unknown key (known keys: {', '.join(sorted(fields))})"
+            f"{join_key(where, unknown[0])}: unknown key (known: {', '.join(sorted(fields))})"
         )
     kwargs: Dict[str, Any] = {}
     for name, field in fields.items():
-        key_where = f"{where}.{name}"
+        key = join_key(where, name)
         if name not in data:
             if (
                 field.default is dataclasses.MISSING
                 and field.default_factory is dataclasses.MISSING  # type: ignore[misc]
             ):
-                raise ConfigError(f"{key_where}: required key is missing")
+                raise ConfigError(f"{key}: required key is missing")
             continue
-        kwargs[name] = _convert(hints[name], data[name], key_where)
+        kwargs[name] = _convert(hints[name], data[name], key)
     try:
         return cls(**kwargs)
     except ConfigError as exc:
-        # __post_init__ names the field; prefix where the dataclass came from.
-        raise ConfigError(f"{where}.{exc}") from None
+        text = str(exc)
+        if not where or text.startswith(where):
+            raise
+        # check() names the field relative to the dataclass; say where the dataclass was.
+        raise ConfigError(join_key(where, text)) from None
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where or cls.__name__}: {exc}") from None
 
 
 def _describe(value: Any) -> str:
@@ -80,15 +110,15 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         if value is None and _NoneType in args:
             return None
         options = [a for a in args if a is not _NoneType]
-        errors = []
+        if len(options) == 1:
+            # Optional[X]: the error is X's, with its own wording.
+            return _convert(options[0], value, where)
         for option in options:
             try:
                 return _convert(option, value, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(
-            errors[0] if len(errors) == 1 else f"{where}: {_describe(value)} fits none of {options}"
-        )
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: {_describe(value)} fits none of {options}")
     if dataclasses.is_dataclass(tp):
         return load_dataclass(tp, value, where)
     if origin in (list, tuple):
@@ -108,28 +138,28 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}: expected a mapping, got {_describe(value)}")
         key_tp, val_tp = args if args else (Any, Any)
         return {
-            _convert(key_tp, k, f"{where}"): _convert(val_tp, v, f"{where}.{k}")
+            _convert(key_tp, k, where): _convert(val_tp, v, join_key(where, str(k)))
             for k, v in value.items()
         }
     if tp is float:
-        # bool is an int subclass; `true` for a distance is a typo, not 1.0.
+        # bool is an int subclass, but `true` for a distance is a typo, not 1.0.
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected float, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected a number, got {_describe(value)}")
         value = float(value)
         if math.isnan(value):
             raise ConfigError(f"{where}: NaN is not allowed")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected int, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected an integer, got {_describe(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected bool, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected true or false, got {_describe(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected str, got {_describe(value)}")
+            raise ConfigError(f"{where}: expected a string, got {_describe(value)}")
         return value
     if isinstance(tp, type):
         if not isinstance(value, tp):

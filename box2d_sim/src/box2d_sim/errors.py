@@ -13,8 +13,12 @@ class SimError(Exception):
     """Base class of every error the simulator core raises on purpose."""
 
 
-class ConfigError(SimError):
-    """A YAML file or a parameter set is malformed; the message names the file and key."""
+class ConfigError(SimError, ValueError):
+    """A YAML file or a parameter set is malformed; the message names the file and key.
+
+    Also a ValueError: both packages and the training code raise it for every bad setting
+    (box2d_sim.config), and callers that only know "a bad value" catch that.
+    """
 
 
 class ScenarioError(SimError):

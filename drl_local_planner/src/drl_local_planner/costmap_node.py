@@ -55,6 +55,7 @@ from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Empty, EmptyResponse
 
+from box2d_sim.config import ConfigError, load_dataclass
 from drl_local_planner.costmap import (
     CostmapConfig,
     CostmapError,
@@ -62,7 +63,6 @@ from drl_local_planner.costmap import (
     ScanInput,
     grid_update_region,
 )
-from drl_local_planner.params import ParamError, load_params
 from drl_local_planner.ros_grid import ScanError, grid_to_msg, scan_from_msg, update_to_msg
 
 __all__ = ["CostmapNode", "CostmapNodeParams", "main"]
@@ -113,15 +113,15 @@ class CostmapNodeParams:
 
     def __post_init__(self) -> None:
         if not self.sensors:
-            raise ParamError("~sensors: needs at least one LaserScan topic")
+            raise ConfigError("~sensors: needs at least one LaserScan topic")
         for i, topic in enumerate(self.sensors):
             if not topic.strip():
-                raise ParamError(f"~sensors[{i}]: empty topic name")
+                raise ConfigError(f"~sensors[{i}]: empty topic name")
         if len(set(self.sensors)) != len(self.sensors):
-            raise ParamError(f"~sensors: topics repeat: {self.sensors}")
+            raise ConfigError(f"~sensors: topics repeat: {self.sensors}")
         for name in ("global_frame", "robot_base_frame"):
             if not getattr(self, name).strip("/ "):
-                raise ParamError(f"~{name}: empty frame name")
+                raise ConfigError(f"~{name}: empty frame name")
         for name, allow_zero in (
             ("transform_tolerance", True),
             ("publish_frequency", True),
@@ -130,7 +130,7 @@ class CostmapNodeParams:
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not allow_zero):
                 bound = ">= 0" if allow_zero else "> 0"
-                raise ParamError(f"~{name}: must be finite and {bound}, got {value!r}")
+                raise ConfigError(f"~{name}: must be finite and {bound}, got {value!r}")
         self.costmap_config()  # validates the costmap's own fields
 
     def costmap_config(self) -> CostmapConfig:
@@ -150,7 +150,7 @@ class CostmapNodeParams:
             )
         except CostmapError as exc:
             text = str(exc).replace("width_m", "width").replace("height_m", "height")
-            raise ParamError(f"~{text}") from None
+            raise ConfigError(f"~{text}") from None
 
 
 class TransformError(Exception):
@@ -423,7 +423,7 @@ class CostmapNode:
 
 def read_params() -> CostmapNodeParams:
     params = rospy.get_param("~", {})
-    return load_params(CostmapNodeParams, params, where="~")
+    return load_dataclass(CostmapNodeParams, params, where="~")
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -431,7 +431,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         params = read_params()
         node = CostmapNode(params)
-    except ParamError as err:
+    except ConfigError as err:
         rospy.logfatal("costmap_node: %s", err)
         return 2
     rospy.loginfo(

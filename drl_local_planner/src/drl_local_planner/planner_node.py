@@ -36,10 +36,10 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from box2d_sim.config import ConfigError, load_dataclass
 from drl_local_planner import ros_grid
 from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.observation import observation_to_image
-from drl_local_planner.params import ParamError, load_params
 from drl_local_planner.planner import (
     GoalMonitor,
     GoalStatus,
@@ -101,7 +101,7 @@ class PlannerNodeConfig:
 
     def __post_init__(self) -> None:
         if self.backend not in ("torch", "numpy"):
-            raise ParamError(f"~backend must be 'torch' or 'numpy', got {self.backend!r}")
+            raise ConfigError(f"~backend must be 'torch' or 'numpy', got {self.backend!r}")
         for name in (
             "controller_frequency",
             "xy_goal_tolerance",
@@ -118,11 +118,11 @@ class PlannerNodeConfig:
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ParamError(f"~{name} must be a finite number > 0, got {value!r}")
+                raise ConfigError(f"~{name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.planner_frequency) and self.planner_frequency >= 0):
-            raise ParamError(f"~planner_frequency must be >= 0, got {self.planner_frequency!r}")
+            raise ConfigError(f"~planner_frequency must be >= 0, got {self.planner_frequency!r}")
         if self.num_threads < 1:
-            raise ParamError(f"~num_threads must be >= 1, got {self.num_threads}")
+            raise ConfigError(f"~num_threads must be >= 1, got {self.num_threads}")
 
 
 class GoalRejected(Exception):
@@ -587,7 +587,7 @@ def read_config() -> PlannerNodeConfig:
     # Parameters this node writes itself on start-up (a restart finds them set).
     for own in ("model_trained",):
         params.pop(own, None)
-    return load_params(PlannerNodeConfig, params, where="~")
+    return load_dataclass(PlannerNodeConfig, params, where="~")
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -595,7 +595,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         cfg = read_config()
         node = PlannerNode(cfg)
-    except (ParamError, CheckpointError) as err:
+    except (ConfigError, CheckpointError) as err:
         rospy.logfatal("planner_node: %s", err)
         return 2
     rospy.loginfo("planner_node up: %s", {k: v for k, v in asdict(cfg).items() if v != ""})
