@@ -19,6 +19,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 
+from box2d_sim.config import check, load_dataclass
 from box2d_sim.simulation import Simulation, SimulationConfig
 from drl_local_planner.actions import ActionTable
 from drl_local_planner.costmap import CostmapConfig, LocalCostmap, ScanInput
@@ -57,30 +58,49 @@ class RewardConfig:
     """eps: reward per metre of progress towards the goal. The paper's eps = 10 only adds up
     with distances in 0.1 m cells, i.e. 100 per metre; see README (reward scale)."""
     goal_tolerance: float = 0.2
+    """Arrival: closer to the goal than this [m]."""
+
+    def __post_init__(self) -> None:
+        tolerance = self.goal_tolerance
+        check(tolerance > 0.0, "goal_tolerance", f"must be > 0, got {tolerance}")
 
 
 @dataclass
 class NavEnvConfig:
+    """The training config's `env:` block; every sub-block is checked when this is built."""
+
     sim: Dict[str, Any] = field(default_factory=lambda: {"generate": True})
     """SimulationConfig fields (the scenario generator by default)."""
     costmap: Dict[str, Any] = field(default_factory=dict)
     """CostmapConfig fields (defaults match costmap_node's)."""
     observation: Dict[str, Any] = field(default_factory=dict)
+    """ObservationConfig fields."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     max_steps: int = 300
+    """Episode limit (truncation) [steps]."""
     plan_resolution: float = 0.05
     """Raster of the static world for the episode's global path [m]."""
 
+    def __post_init__(self) -> None:
+        # sim, costmap and observation stay plain dicts (the ROS transport passes them on as
+        # rosparams), but each is loaded into the dataclass that will consume it now, so a
+        # typo is named here and not inside an env constructor minutes later.
+        load_dataclass(SimulationConfig, self.sim, "sim")
+        load_dataclass(CostmapConfig, self.costmap, "costmap")
+        load_dataclass(ObservationConfig, self.observation, "observation")
+        if isinstance(self.reward, dict):
+            self.reward = load_dataclass(RewardConfig, self.reward, "reward")
+        check(self.max_steps >= 1, "max_steps", f"must be >= 1, got {self.max_steps}")
+        check(
+            self.plan_resolution > 0.0,
+            "plan_resolution",
+            f"must be > 0, got {self.plan_resolution}",
+        )
+
     @classmethod
-    def from_dict(cls, data: Optional[Dict[str, Any]]) -> NavEnvConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"env config: unknown key(s) {unknown}")
-        reward = data.pop("reward", {})
-        if isinstance(reward, dict):
-            reward = RewardConfig(**reward)
-        return cls(reward=reward, **data)
+    def from_dict(cls, data: Optional[Dict[str, Any]], where: str = "env") -> NavEnvConfig:
+        """From the YAML `env:` mapping; ConfigError (a ValueError) names any bad key."""
+        return load_dataclass(cls, data, where)
 
 
 class NavTask:
