@@ -32,7 +32,6 @@ the adaptive-KL-penalty form of PPO, separate policy and value parameters, their
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
 import time
@@ -46,6 +45,7 @@ import torch
 import yaml
 from torch import nn
 
+from drl_local_planner.fileio import atomic_open
 from drl_local_planner.observation import local_goal
 
 __all__ = [
@@ -422,14 +422,8 @@ def make_scan_vec_env(cfg: PPOConfig):
 
 
 def _atomic_torch_save(obj: Any, path: str) -> None:
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(buffer.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with atomic_open(path) as f:
+        torch.save(obj, f)
 
 
 def save_checkpoint(path: str, net: ScanPolicyNet, cfg: PPOConfig, meta: Dict[str, Any]) -> None:

@@ -26,12 +26,12 @@ For 2e5 slots of 60x60: 0.72 GB frames + ~0.01 GB rest (:func:`replay_nbytes`). 
 from __future__ import annotations
 
 import ast
-import contextlib
 import os
-import tempfile
 from typing import Any, Dict, Mapping, NamedTuple, Optional, Union
 
 import numpy as np
+
+from drl_local_planner.fileio import atomic_open
 
 __all__ = ["Batch", "PrioritizedReplay", "ReplayError", "SumMinTree", "replay_nbytes"]
 
@@ -391,19 +391,9 @@ class PrioritizedReplay:
 
     def save(self, path: Union[str, os.PathLike]) -> None:
         """Write :meth:`state_dict` to an uncompressed ``.npz``, atomically."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".replay.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **self.state_dict(copy=False))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        # Streamed: the buffer is hundreds of MB, too much to hold twice in memory.
+        with atomic_open(path) as f:
+            np.savez(f, **self.state_dict(copy=False))
 
     def load(self, path: Union[str, os.PathLike]) -> None:
         with np.load(os.fspath(path), allow_pickle=False) as data:
