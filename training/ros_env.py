@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
+from box2d_sim.pose2d import pose2d_from_pose, pose2d_from_transform
 from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict
 
 __all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master"]
@@ -41,13 +42,8 @@ def ensure_rospy(name: str = "ros_bridge_env"):
     return rospy
 
 
-def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def _pose_of(odom) -> Tuple[float, float, float]:
-    p, q = odom.pose.pose.position, odom.pose.pose.orientation
-    return (p.x, p.y, _yaw(q))
+    return pose2d_from_pose(odom.pose.pose)
 
 
 @contextlib.contextmanager
@@ -351,8 +347,7 @@ class RosBridgeNavEnv(NavEnvBase):
     def _on_tf_static(self, msg) -> None:
         with self._mount_cond:
             for t in msg.transforms:
-                tr = t.transform.translation
-                self._mounts[t.child_frame_id] = (tr.x, tr.y, _yaw(t.transform.rotation))
+                self._mounts[t.child_frame_id] = pose2d_from_transform(t.transform)
             self._mount_cond.notify_all()
 
     # --- gym API ----------------------------------------------------------------------------

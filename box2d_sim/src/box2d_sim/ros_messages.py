@@ -5,7 +5,6 @@ Kept apart from the node so tests and the training bridge can build the same mes
 
 from __future__ import annotations
 
-import math
 from typing import Iterable, List, Sequence, Tuple
 
 import numpy as np
@@ -16,9 +15,11 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker
 
+from box2d_sim.pose2d import quaternion_from_yaw
+
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+    return Quaternion(*quaternion_from_yaw(yaw))
 
 
 def to_ros_time(seconds: float) -> rospy.Time:

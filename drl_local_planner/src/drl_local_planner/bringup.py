@@ -35,6 +35,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import yaml
 
+from box2d_sim.pose2d import quaternion_from_yaw
 from drl_local_planner.processes import ManagedProcess, ProcessGroup, free_port, wait_for_master
 
 __all__ = [
@@ -705,8 +706,8 @@ def _send_goal(client, goal: Goal, yaw: float, timeout: float, group: ProcessGro
     msg.target_pose.header.stamp = rospy.get_rostime()
     msg.target_pose.pose.position.x = goal[0]
     msg.target_pose.pose.position.y = goal[1]
-    msg.target_pose.pose.orientation.z = math.sin(yaw / 2.0)
-    msg.target_pose.pose.orientation.w = math.cos(yaw / 2.0)
+    q = msg.target_pose.pose.orientation
+    q.x, q.y, q.z, q.w = quaternion_from_yaw(yaw)
     t_start = rospy.get_rostime().to_sec()
     client.send_goal(msg)
     last_clock, last_change = t_start, time.monotonic()

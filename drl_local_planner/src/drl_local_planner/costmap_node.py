@@ -56,6 +56,7 @@ from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Empty, EmptyResponse
 
 from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.pose2d import pose2d_from_transform
 from drl_local_planner.costmap import (
     CostmapConfig,
     CostmapError,
@@ -166,9 +167,7 @@ class _Sensor:
 
 
 def _pose2d(transform: TransformStamped) -> Tuple[float, float, float]:
-    t, q = transform.transform.translation, transform.transform.rotation
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    return float(t.x), float(t.y), yaw
+    return pose2d_from_transform(transform.transform)
 
 
 def footprint_polygon(config: CostmapConfig) -> List[Tuple[float, float]]:

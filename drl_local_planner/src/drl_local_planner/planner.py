@@ -17,6 +17,9 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+# SE(2) math lives in box2d_sim.pose2d (it wraps the angle); re-exported for older imports.
+from box2d_sim.pose2d import compose, invert
+from box2d_sim.pose2d import transform_points as transform_path
 from drl_local_planner.actions import ActionTable
 from drl_local_planner.observation import Observation, ObservationBuilder, ObservationError
 from drl_local_planner.safety import CostmapView, SafetyConfig, SafetyLayer
@@ -196,23 +199,3 @@ def straight_path(
     goal = np.asarray(goal_xy[:2], dtype=np.float64)
     count = max(2, math.ceil(float(np.linalg.norm(goal - start)) / spacing) + 1)
     return np.linspace(start, goal, count)
-
-
-def transform_path(path: np.ndarray, transform: Sequence[float]) -> np.ndarray:
-    """Apply a 2-D transform (tx, ty, yaw) to (N, 2) points: p' = R(yaw) p + t."""
-    tx, ty, yaw = transform
-    c, s = math.cos(yaw), math.sin(yaw)
-    pts = np.asarray(path, dtype=np.float64)
-    return np.column_stack([tx + c * pts[:, 0] - s * pts[:, 1], ty + s * pts[:, 0] + c * pts[:, 1]])
-
-
-def compose(a: Tuple[float, float, float], b: Tuple[float, float, float]):
-    """Pose b given in frame a's child, expressed in a's parent: a * b for 2-D poses."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
-
-
-def invert(a: Tuple[float, float, float]):
-    """The inverse 2-D transform: compose(invert(a), a) is the identity."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])

@@ -37,6 +37,7 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.pose2d import pose2d_from_transform
 from drl_local_planner import ros_grid
 from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.observation import observation_to_image
@@ -129,10 +130,6 @@ class GoalRejected(Exception):
     """A goal that is not navigable as given (bad numbers, unknown frame, no plan)."""
 
 
-def yaw_of(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def check_goal_pose(pose: PoseStamped) -> None:
     """move_base's goal checks: finite numbers and a valid quaternion about z."""
     p, q = pose.pose.position, pose.pose.orientation
@@ -152,8 +149,7 @@ def check_goal_pose(pose: PoseStamped) -> None:
 
 
 def transform_to_pose2d(transform) -> Tuple[float, float, float]:
-    t, q = transform.transform.translation, transform.transform.rotation
-    return (t.x, t.y, yaw_of(q))
+    return pose2d_from_transform(transform.transform)
 
 
 class PlannerNode:

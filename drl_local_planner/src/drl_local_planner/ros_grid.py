@@ -24,6 +24,7 @@ from map_msgs.msg import OccupancyGridUpdate
 from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import LaserScan
 
+from box2d_sim.pose2d import yaw_from_quaternion
 from drl_local_planner.costmap import CostmapError, ScanInput
 
 __all__ = [
@@ -150,7 +151,7 @@ def grid_from_msg(msg: OccupancyGrid, known_frames: Optional[AbstractSet[str]] =
             f"({qx}, {qy}, {qz}, {qw}), norm {norm:.6g}"
         )
     if max(abs(qx), abs(qy), abs(qz)) > _ROTATION_TOL:
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        yaw = yaw_from_quaternion(q)
         raise GridError(
             f"grid: origin rotation must be the identity, got yaw {yaw:.6g} rad "
             f"(quaternion ({qx}, {qy}, {qz}, {qw}))"
