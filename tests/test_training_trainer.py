@@ -3,17 +3,24 @@
 from __future__ import annotations
 
 import csv
+import datetime
 import os
+import runpy
+import subprocess
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+import yaml
 
+from drl_local_planner.qnetwork import save_checkpoint
 from training.__main__ import main
 from training.trainer import TrainConfig, TrainConfigError, train
 
 torch.set_num_threads(1)
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 class FakeVecEnv:
@@ -263,12 +270,19 @@ def test_config_errors_name_the_key(tmp_path, capsys):
 
 def test_warm_start_takes_weights_and_replay_but_fresh_counters(tmp_path):
     first = train(small_config(tmp_path / "first", total_steps=400), env_factory=fake_factory(),
-                  network_factory=TinyQ, progress=False)  # fmt: skip
+                  network_factory=TinyQ, progress=False, command=["first"])  # fmt: skip
     folder = str(tmp_path / "first" / "checkpoints" / "step_0000000400")
     # learning_starts 10**6: no update, so the weights must come back exactly as saved
     cfg = small_config(tmp_path / "second", total_steps=40, init_from=folder,
                        d3qn={"learning_starts": 10**6, "lr": 1e-4})  # fmt: skip
-    second = train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    second = train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False,
+                   command=["second"])  # fmt: skip
+    # what the second network came from, the first run's record included
+    state = torch.load(tmp_path / "second" / "checkpoints" / "step_0000000040" / "state.pt",
+                       weights_only=False)  # fmt: skip
+    assert state["metadata"]["command"] == "first && second"
+    assert state["metadata"]["warm_start"]["checkpoint"] == folder
+    assert state["metadata"]["warm_start"]["metadata"]["lineage"][0]["steps"] == [0, 400]
     for k, v in params(first.agent).items():
         assert torch.equal(v, params(second.agent)[k])
     assert second.updates == 0 and second.step == 40
@@ -341,3 +355,95 @@ def test_resume_may_change_the_thread_count_only(tmp_path):
     finally:
         torch.set_num_threads(1)
     assert resumed.step == 400
+
+
+def test_beta_follows_its_own_horizon_whatever_total_steps(tmp_path):
+    beta_400 = {"per_beta_start": 0.4, "per_beta_steps": 400}
+    short_cfg = small_config(tmp_path / "short", total_steps=300, d3qn=beta_400)
+    short = train(short_cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    long = train(small_config(tmp_path / "long", total_steps=600, d3qn=beta_400),
+                 env_factory=fake_factory(), network_factory=TinyQ, progress=False)  # fmt: skip
+    beta = {int(r["step"]): float(r["beta"]) for r in read_csv(tmp_path / "long" / "progress.csv")}
+    assert beta[200] == pytest.approx(0.4 + 0.6 * 200 / 400)
+    assert beta[400] == beta[600] == 1.0
+    # the same IS weights, so the same updates, in a run of 300 and one of 600 steps
+    assert short.losses == long.losses[: len(short.losses)]
+    # extending the short run (what --resume --total-steps does) gives the long run exactly
+    extended = train(short_cfg, resume=True, total_steps=600, env_factory=fake_factory(),
+                     network_factory=TinyQ, progress=False)  # fmt: skip
+    assert extended.losses == long.losses[len(short.losses) :]
+    for k, v in params(long.agent).items():
+        assert torch.equal(v, params(extended.agent)[k])
+
+
+def test_checkpoints_from_before_per_beta_steps_resume_with_their_total_steps(tmp_path):
+    cfg = small_config(tmp_path / "run", total_steps=200, d3qn={"per_beta_steps": 200})
+    train(cfg, env_factory=fake_factory(), network_factory=TinyQ, progress=False)
+    # an old checkpoint: per_beta_steps null, beta annealed over that run's total_steps
+    state_path = tmp_path / "run" / "checkpoints" / "step_0000000200" / "state.pt"
+    state = torch.load(state_path, weights_only=False)
+    state["config"]["d3qn"]["per_beta_steps"] = None
+    torch.save(state, state_path)
+    other = small_config(tmp_path / "run", total_steps=400, d3qn={"per_beta_steps": 400})
+    with pytest.raises(TrainConfigError, match=r"config differs.*d3qn"):
+        train(other, resume=True, env_factory=fake_factory(), network_factory=TinyQ,
+              progress=False)  # fmt: skip
+    same = small_config(tmp_path / "run", total_steps=400, d3qn={"per_beta_steps": 200})
+    assert train(same, resume=True, env_factory=fake_factory(), network_factory=TinyQ,
+                 progress=False).step == 400  # fmt: skip
+
+
+def _git_head():
+    out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def test_run_record_lists_every_call_and_exports_say_what_made_them(tmp_path):
+    from drl_local_planner.qnetwork import load_checkpoint
+
+    run = tmp_path / "run"
+    cfg = small_config(run, total_steps=48, checkpoint_every=24, num_envs=2,
+                       d3qn={"batch_size": 4, "learning_starts": 16, "train_every": 8})  # fmt: skip
+    heads = {_git_head()}
+    with pytest.raises(KeyboardInterrupt):  # dies in its 18th env step: at 34, after checkpoint 24
+        train(cfg, env_factory=fake_factory(size=60, n_actions=28, fail_at_call=18),
+              progress=False, command=["python", "first call.py"])  # fmt: skip
+    train(cfg, resume=True, env_factory=fake_factory(size=60, n_actions=28), progress=False,
+          command=["python", "second.py", "--resume"])  # fmt: skip
+    heads.add(_git_head())  # another commit may land in between in a shared checkout
+
+    text = (run / "record.yaml").read_text()
+    assert text.startswith("# written by training.trainer")
+    first, second = yaml.safe_load(text)["invocations"]
+    assert first["command"] == "python 'first call.py'"
+    assert (first["outcome"], first["start_step"], first["last_checkpoint"], first["end_step"]) == (
+        "interrupted", 0, 24, 34
+    )  # fmt: skip
+    assert (second["outcome"], second["start_step"], second["end_step"]) == ("finished", 24, 48)
+    assert first["config"] == second["config"] == cfg.to_dict()
+    for call in (first, second):
+        assert call["git_commit"] in heads and isinstance(call["git_dirty"], (bool, type(None)))
+        assert call["versions"]["torch"] == str(torch.__version__)
+        started = datetime.datetime.fromisoformat(call["started"])
+        assert datetime.datetime.fromisoformat(call["ended"]) >= started
+
+    _, _, _, meta = load_checkpoint(run / "model_final_fp16.pt")
+    assert meta["command"] == "python 'first call.py' && python second.py --resume"
+    assert [c["steps"] for c in meta["lineage"]] == [[0, 24], [24, 48]]
+    assert meta["config"] == cfg.to_dict() and meta["git_commit"] == second["git_commit"]
+    assert meta["step"] == 48 and meta["warm_start"] is None
+    _, _, _, meta_24 = load_checkpoint(run / "checkpoints" / "step_0000000024" / "model.pt")
+    assert meta_24["command"] == "python 'first call.py'"
+    assert [c["steps"] for c in meta_24["lineage"]] == [[0, 24]]
+
+    # ship_model copies that record; nothing of it is typed by hand
+    ship = runpy.run_path(os.path.join(REPO, "tools", "ship_model.py"))["main"]
+    shipped = tmp_path / "shipped.pt"
+    assert ship([str(run / "model_final_fp16.pt"), str(shipped), "--note", "a test"]) == 0
+    _, _, _, shipped_meta = load_checkpoint(shipped)
+    assert shipped_meta == dict(meta, trained=True, note="a test",
+                                source_checkpoint=str(run / "model_final_fp16.pt"))  # fmt: skip
+    legacy = tmp_path / "legacy.pt"
+    model, obs_cfg, actions, _ = load_checkpoint(shipped, backend="torch")
+    save_checkpoint(legacy, model, obs_cfg, actions, {"step": 1, "command": "typed by hand"})
+    assert ship([str(legacy), str(tmp_path / "x.pt")]) == 2

@@ -21,7 +21,9 @@ def _run_train(args: argparse.Namespace) -> int:
         cfg.run_dir = args.run_dir
     if args.num_threads is not None:
         cfg.d3qn = dataclasses.replace(cfg.d3qn, num_threads=args.num_threads)  # re-validated
-    result = train(cfg, resume=args.resume, total_steps=args.total_steps)
+    # the record gets the command as typed, not this file's path
+    command = ["python", "-m", "training", *args.argv]
+    result = train(cfg, resume=args.resume, total_steps=args.total_steps, command=command)
     print(
         f"done: {result.step} steps, {result.updates} updates, {result.episodes} episodes, "
         f"stage {result.stage}; run folder {cfg.run_dir}"
@@ -75,7 +77,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     subparsers = parser.add_subparsers(dest="command", required=True)
     for add in _COMMANDS:
         add(subparsers)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     from training.curriculum import CurriculumError
     from training.d3qn import D3QNConfigError
     from training.ppo import PPOConfigError

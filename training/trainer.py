@@ -1,17 +1,48 @@
 """The training loop: vectorised env -> epsilon-greedy -> replay -> D3QN updates.
 
+:func:`train` builds a :class:`TrainingRun` and calls :meth:`TrainingRun.run`, whose loop
+is ``act`` (epsilon-greedy over all envs), ``store`` (step the envs, fill the replay, count
+finished episodes, advance the curriculum) and ``learn`` (the gradient updates owed), then
+``log``, ``validate`` and ``checkpoint`` on their periods. A run is started fresh
+(``_start``, or ``_warm_start`` from another run) or resumed (``_resume``); all of its state
+is in the run's fields.
+
 Run folder (``run_dir``)::
 
-    config.yaml            the resolved config of the run
+    config.yaml            the resolved config the run started with
+    record.yaml            what ran: one entry per call of train() (see "Run record")
     progress.csv           one row per ``log_every`` env steps (columns: LOG_COLUMNS)
     tb/                    TensorBoard scalars, same names as the CSV
     checkpoints/latest     name of the newest complete checkpoint folder (atomic rename)
     checkpoints/step_N/    model.pt (qnetwork.save_checkpoint, float32), state.pt
                            (optimizer, target net, counters, RNG states, curriculum, env,
-                           current obs), replay.npz (the whole replay, ~0.73 GB at 2e5)
+                           current obs, lineage), replay.npz (the whole replay, ~0.73 GB
+                           at 2e5)
     model_final_fp16.pt    float16 export at the end of the run
     eval.csv               greedy validation rows (with ``eval_every``)
     model_best_fp16.pt     float16 export of the best validated network so far
+
+Run record (``record.yaml``, written by the trainer only, atomically): ``invocations`` holds
+one entry per call of :func:`train` on the folder, appended on ``--resume``: ``command`` (the
+command line; ``python -m training`` passes its own), ``cwd``, ``git_commit`` and
+``git_dirty`` (uncommitted changes to tracked or untracked, not ignored, files),
+``versions`` (python, numpy, torch), ``started``/``ended`` (UTC, ISO 8601), ``outcome``
+(``running``, ``finished``, ``interrupted``, or ``failed: <error>``), ``start_step`` (0, or
+the checkpoint it resumed from), ``last_checkpoint``, ``end_step`` and ``config`` (the
+resolved config of that call). The entry is rewritten at start, at each checkpoint and at the
+end, so a call killed outright keeps ``outcome: running`` and ``ended: null``, with the
+step of its last checkpoint.
+
+Exported networks (checkpoints' ``model.pt``, ``model_final_fp16.pt``,
+``model_best_fp16.pt``) carry in their metadata what produced them: ``step``, ``updates``,
+``seed``, ``stage``; ``command`` (the commands of the lineage, joined by ``&&``),
+``git_commit``, ``git_dirty`` (true if any call of the lineage ran on a dirty tree),
+``config``, ``lineage`` (the calls whose steps make up this network: ``command``,
+``git_commit``, ``git_dirty``, ``started``, ``steps`` [from, to]) and ``warm_start`` (for
+``init_from``: that checkpoint's folder and its own metadata, lineage included). A call that
+was killed and resumed contributed only up to the checkpoint it was resumed from; with
+``--total-steps`` set to that step it reproduces its part exactly, since no schedule depends
+on total_steps.
 
 Warm start (``init_from``): a new run may begin from another run's checkpoint folder: its
 online and target weights, and (``init_replay``) its replay, whose open episodes are
@@ -38,14 +69,30 @@ replay are closed; nothing stored is lost).
 from __future__ import annotations
 
 import csv
+import datetime
 import io
 import math
 import os
+import platform
+import shlex
 import shutil
+import subprocess
+import sys
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Callable, Dict, List, Mapping, Optional, Union
+from typing import (
+    Any,
+    Callable,
+    Dict,
+    List,
+    Mapping,
+    NamedTuple,
+    Optional,
+    Sequence,
+    Tuple,
+    Union,
+)
 
 import numpy as np
 import torch
@@ -55,7 +102,7 @@ from training.curriculum import Curriculum, CurriculumConfig
 from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at
 from training.replay import PrioritizedReplay
 
-__all__ = ["LOG_COLUMNS", "TrainConfig", "TrainConfigError", "TrainResult", "train"]
+__all__ = ["LOG_COLUMNS", "TrainConfig", "TrainConfigError", "TrainResult", "TrainingRun", "train"]
 
 LOG_COLUMNS = [
     "step",
@@ -198,12 +245,586 @@ class TrainResult:
 
 
 EnvFactory = Callable[..., Any]
+Validator = Callable[[D3QNAgent, TrainConfig], Dict[str, float]]
+
+EPISODE_KEYS = ("return", "length", "success", "collision", "timeout")
+"""Per-episode facts kept for the logged rates and means (``infos[i]["episode"]``)."""
+
+UPDATE_KEYS = ("loss", "mean_q", "td_abs_mean")
+"""Per-update values averaged into each log row."""
 
 
 def _default_env_factory(num_envs: int, seed: int, **env_kwargs: Any) -> Any:
     from training.envs import make_vec_env
 
     return make_vec_env(num_envs, seed, **env_kwargs)
+
+
+def train(
+    config: Union[TrainConfig, str, os.PathLike],
+    resume: bool = False,
+    env_factory: Optional[EnvFactory] = None,
+    network_factory: Callable[[], torch.nn.Module] = default_network,
+    total_steps: Optional[int] = None,
+    progress: bool = True,
+    validator: Optional[Validator] = None,
+    command: Optional[Sequence[str]] = None,
+) -> TrainResult:
+    """Train (or, with ``resume``, go on training) the run that ``config`` describes.
+
+    ``env_factory(num_envs, seed, **cfg.env)`` returns a VecNavEnv-like object (default:
+    training.envs.make_vec_env). ``total_steps`` overrides the config's (e.g. to extend a
+    finished run with ``resume``). ``validator(agent, cfg) -> {set: success rate}`` replaces
+    the greedy validation on training.evaluate's test sets (tests). ``command`` is the
+    command line recorded in record.yaml and the exported metadata (default: this process's).
+    """
+    cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_yaml(config)
+    if total_steps is not None:
+        cfg.total_steps = int(total_steps)
+    if command is None:
+        command = [os.path.basename(sys.executable), *sys.argv]
+    run = TrainingRun(
+        cfg,
+        resume=resume,
+        env_factory=env_factory or _default_env_factory,
+        network_factory=network_factory,
+        validator=validator,
+        progress=progress,
+        command=shlex.join(command),
+    )
+    return run.run()
+
+
+# --------------------------------------------------------------------------- the run
+
+
+class LogMark(NamedTuple):
+    """Counters at the previous log row, for the per-second rates of the next one."""
+
+    step: int
+    updates: int
+    time: float
+
+
+class TrainingRun:
+    """One call of :func:`train` on a run folder; see the module docstring."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        resume: bool,
+        env_factory: EnvFactory,
+        network_factory: Callable[[], torch.nn.Module],
+        validator: Optional[Validator],
+        progress: bool,
+        command: str,
+    ) -> None:
+        self.cfg = cfg
+        self.checkpoint_root = os.path.join(cfg.run_dir, "checkpoints")
+        os.makedirs(self.checkpoint_root, exist_ok=True)
+        latest = _latest_checkpoint(cfg.run_dir)
+        if latest is not None and not resume:
+            raise TrainConfigError(
+                f"{cfg.run_dir} already holds a run (checkpoint {os.path.basename(latest)}): "
+                "pass --resume or choose another run_dir"
+            )
+        torch.set_num_threads(cfg.d3qn.num_threads)
+        torch.manual_seed(cfg.seed)  # before the agent: it seeds the network init
+        self.agent = D3QNAgent(cfg.d3qn, network_factory)
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
+        self.env = env_factory(cfg.num_envs, cfg.seed, **cfg.env)
+        self.replay = PrioritizedReplay(
+            cfg.d3qn.replay_capacity,
+            num_envs=cfg.num_envs,
+            alpha=cfg.d3qn.per_alpha,
+            eps=cfg.d3qn.per_eps,
+            seed=int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0]),
+            **_replay_shape(env=self.env),
+        )
+        self.curriculum = Curriculum.from_config(cfg.curriculum)
+        self.validator = validator or _validate
+        self.episode_stats: deque = deque(maxlen=cfg.stats_window)
+        self.step = 0
+        self.episodes_done = 0
+        self.pending_updates = 0  # env transitions not yet turned into updates
+        self.best_eval = -math.inf
+        self.epsilon = epsilon_at(0, cfg.d3qn)
+        self.obs: Dict[str, np.ndarray] = {}
+        self.call = _describe_call(command, cfg)
+        self.lineage: List[Dict[str, Any]] = []  # the calls whose steps make up the network
+        self.warm_start: Optional[Dict[str, Any]] = None
+        if latest is None:
+            self._start()
+        else:
+            self._resume(latest)
+        self.last_checkpoint = self.step if latest is not None else -1
+        self.record = RunRecord(os.path.join(cfg.run_dir, "record.yaml"), self.call, self.step)
+        self.log_file = ProgressLog(cfg.run_dir, self.step, resumed=latest is not None)
+        self.update_window: Dict[str, List[float]] = {key: [] for key in UPDATE_KEYS}
+        self.last_log = LogMark(self.step, self.agent.updates, time.perf_counter())
+        self.rows: List[Dict[str, float]] = []
+        self.losses: List[float] = []
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=cfg.total_steps, initial=self.step, unit="step",
+                            dynamic_ncols=True)  # fmt: skip
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self) -> TrainResult:
+        """Act, store and learn until ``total_steps``; log, validate, checkpoint on period."""
+        cfg = self.cfg
+        outcome = "failed"
+        try:
+            while self.step < cfg.total_steps:
+                self.store(self.act())
+                self.learn()
+                if self._crossed(cfg.log_every):
+                    self.log()
+                if cfg.eval_every and self._crossed(cfg.eval_every):
+                    self.validate()  # before the checkpoint, so a resumed run has its best score
+                if self._crossed(cfg.checkpoint_every):
+                    self.checkpoint()
+                self._show_progress()
+            if not self.rows or self.rows[-1]["step"] != self.step:
+                self.log()
+            self.checkpoint()
+            self._export(os.path.join(cfg.run_dir, "model_final_fp16.pt"), "float16")
+            outcome = "finished"
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+            raise
+        except Exception as exc:
+            outcome = f"failed: {type(exc).__name__}: {exc}"
+            raise
+        finally:
+            self._close(outcome)
+        return TrainResult(self.agent, self.step, self.agent.updates, self.episodes_done,
+                           self.curriculum.stage, self.rows, self.losses)  # fmt: skip
+
+    def act(self) -> np.ndarray:
+        """Epsilon-greedy actions for every env at the current step."""
+        self.epsilon = epsilon_at(self.step, self.cfg.d3qn)
+        return self.agent.act(self.obs, self.epsilon, self.rng)
+
+    def store(self, actions: np.ndarray) -> None:
+        """Step the envs, store the transitions, count finished episodes (curriculum)."""
+        next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        # the auto-reset env returns the new episode's first obs; the replay needs the last
+        true_next = {k: np.array(v, copy=True) for k, v in next_obs.items()}
+        for i, info in enumerate(infos):
+            if terminated[i] or truncated[i]:
+                for k in true_next:
+                    true_next[k][i] = info["final_obs"][k]
+        self.replay.add_batch(self.obs, actions, rewards, true_next, terminated, truncated)
+        self.obs = next_obs
+        self.step += self.cfg.num_envs
+        for info in infos:
+            if "episode" not in info:
+                continue
+            episode = info["episode"]
+            self.episodes_done += 1
+            self.episode_stats.append({k: float(episode[k]) for k in EPISODE_KEYS})
+            if self.curriculum.record(bool(episode["success"])):
+                self.env.set_curriculum(self.curriculum.params)
+
+    def learn(self) -> None:
+        """The gradient updates owed: one per ``train_every`` transitions after learning_starts."""
+        d = self.cfg.d3qn
+        if self.step < d.learning_starts:
+            return
+        self.pending_updates += self.cfg.num_envs
+        while self.pending_updates >= d.train_every:
+            self.pending_updates -= d.train_every
+            batch = self.replay.sample(d.batch_size, beta_at(self.step, d))
+            out = self.agent.update(batch)
+            self.replay.update_priorities(batch.indices, out["td_errors"])
+            self.agent.maybe_sync_target()
+            self.losses.append(out["loss"])
+            for key in UPDATE_KEYS:
+                self.update_window[key].append(out[key])
+
+    def _crossed(self, every: int) -> bool:
+        """Whether the last ``store`` (num_envs steps) crossed a multiple of ``every``."""
+        return self.step // every > (self.step - self.cfg.num_envs) // every
+
+    # ------------------------------------------------------------------ log, validate
+
+    def log(self) -> None:
+        """One row of LOG_COLUMNS: episode rates over the stats window, update means since
+        the last row, schedules and speeds."""
+        now = time.perf_counter()
+        dt = max(now - self.last_log.time, 1e-9)
+
+        def episode_mean(key: str) -> float:
+            values = [e[key] for e in self.episode_stats]
+            return float(np.mean(values)) if values else math.nan
+
+        def update_mean(key: str) -> float:
+            values = self.update_window[key]
+            return float(np.mean(values)) if values else math.nan
+
+        d = self.cfg.d3qn
+        row = {
+            "step": self.step,
+            "episodes": self.episodes_done,
+            "success_rate": episode_mean("success"),
+            "collision_rate": episode_mean("collision"),
+            "timeout_rate": episode_mean("timeout"),
+            "mean_return": episode_mean("return"),
+            "mean_length": episode_mean("length"),
+            "epsilon": epsilon_at(self.step, d),
+            "beta": beta_at(self.step, d),
+            "stage": self.curriculum.stage,
+            "updates": self.agent.updates,
+            "loss": update_mean("loss"),
+            "mean_q": update_mean("mean_q"),
+            "td_abs_mean": update_mean("td_abs_mean"),
+            "updates_per_s": (self.agent.updates - self.last_log.updates) / dt,
+            "env_steps_per_s": (self.step - self.last_log.step) / dt,
+        }
+        self.log_file.write(row)
+        self.rows.append(row)
+        for values in self.update_window.values():
+            values.clear()
+        self.last_log = LogMark(self.step, self.agent.updates, now)
+
+    def validate(self) -> None:
+        """Greedy success per validation set; export the network when the mean is the best."""
+        rates = self.validator(self.agent, self.cfg)
+        score = float(np.mean(list(rates.values())))
+        improved = score > self.best_eval
+        if improved:
+            self.best_eval = score
+            path = os.path.join(self.cfg.run_dir, "model_best_fp16.pt")
+            self._export(path, "float16", validation_success=rates)
+        eval_path = os.path.join(self.cfg.run_dir, "eval.csv")
+        new_file = not os.path.exists(eval_path)
+        with open(eval_path, "a", newline="", encoding="utf-8") as f:
+            eval_writer = csv.writer(f)
+            if new_file:
+                eval_writer.writerow(["step", *[f"success_{k}" for k in rates], "mean", "best"])
+            eval_writer.writerow([self.step, *rates.values(), score, int(improved)])
+        for key, value in rates.items():
+            self.log_file.scalar(f"eval/success_{key}", value, self.step)
+        if self.bar is not None:
+            summary = ", ".join(f"{k} {v:.2f}" for k, v in rates.items())
+            self.bar.write(
+                f"validation at step {self.step}: {summary}" + (" (best)" if improved else "")
+            )
+
+    def _show_progress(self) -> None:
+        if self.bar is None:
+            return
+        self.bar.update(self.cfg.num_envs)
+        if self.episode_stats:
+            success = np.mean([e["success"] for e in self.episode_stats])
+            self.bar.set_postfix(success=f"{success:.2f}", stage=self.curriculum.stage,
+                                 eps=f"{self.epsilon:.2f}", refresh=False)  # fmt: skip
+
+    # ------------------------------------------------------------------ checkpoint, export
+
+    def checkpoint(self) -> None:
+        """Write checkpoints/step_N atomically, point ``latest`` at it, drop the oldest."""
+        if self.last_checkpoint == self.step:
+            return
+        self.last_checkpoint = self.step
+        root = self.checkpoint_root
+        name = f"step_{self.step:010d}"
+        tmp = os.path.join(root, "." + name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        os.makedirs(tmp)
+        self._export(os.path.join(tmp, "model.pt"), "float32")
+        buffer = io.BytesIO()
+        torch.save(self._state(), buffer)
+        _atomic_write_bytes(os.path.join(tmp, "state.pt"), buffer.getvalue())
+        self.replay.save(os.path.join(tmp, "replay.npz"))
+        final = os.path.join(root, name)
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+        _atomic_write_bytes(os.path.join(root, "latest"), name.encode("utf-8"))
+        kept = sorted(n for n in os.listdir(root) if n.startswith("step_"))
+        for old in kept[: -self.cfg.keep_checkpoints]:
+            shutil.rmtree(os.path.join(root, old), ignore_errors=True)
+        self.record.update(last_checkpoint=self.step)
+
+    def _state(self) -> Dict[str, Any]:
+        """Everything but the replay and the weights' export that a resume needs (state.pt)."""
+        return {
+            "config": self.cfg.to_dict(),
+            "agent": self.agent.state_dict(),
+            "curriculum": self.curriculum.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "step": self.step,
+            "episodes": self.episodes_done,
+            "pending_updates": self.pending_updates,
+            "episode_stats": list(self.episode_stats),
+            "env": self.env.state_dict() if hasattr(self.env, "state_dict") else None,
+            "obs": {k: np.array(v) for k, v in self.obs.items()},
+            "best_eval": self.best_eval,
+            "lineage": [dict(c) for c in self.lineage],
+            "warm_start": self.warm_start,
+            "metadata": self.metadata(),  # for a run that warm-starts from this checkpoint
+        }
+
+    def metadata(self, **extra: Any) -> Dict[str, Any]:
+        """What produced the network as it is now; see the module docstring."""
+        lineage = []
+        for i, call in enumerate(self.lineage):
+            end = self.lineage[i + 1]["start_step"] if i + 1 < len(self.lineage) else self.step
+            entry = {k: v for k, v in call.items() if k != "start_step"}
+            lineage.append({**entry, "steps": [call["start_step"], end]})
+        commands = [c["command"] for c in lineage if c.get("command")]
+        dirty = any(c.get("git_dirty") for c in lineage)
+        if self.warm_start is not None:
+            parent = self.warm_start.get("metadata") or {}
+            commands = ([parent["command"]] if parent.get("command") else []) + commands
+            dirty = dirty or bool(parent.get("git_dirty"))
+        meta = {
+            "step": self.step,
+            "updates": self.agent.updates,
+            "seed": self.cfg.seed,
+            "stage": self.curriculum.stage,
+            "command": " && ".join(commands),
+            "git_commit": self.call["git_commit"],
+            "git_dirty": dirty,
+            "config": self.cfg.to_dict(),
+            "lineage": lineage,
+            "warm_start": self.warm_start,
+        }
+        meta.update(extra)
+        return meta
+
+    def _export(self, path: str, dtype: str, **extra: Any) -> None:
+        _export_model(path, self.agent, self.cfg, self.env, self.metadata(**extra), dtype)
+
+    def _close(self, outcome: str) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.log_file.close()
+        if hasattr(self.env, "close"):
+            self.env.close()
+        self.record.update(outcome=outcome, ended=_utc_now(), end_step=self.step)
+
+    # ------------------------------------------------------------------ start, resume
+
+    def _start(self) -> None:
+        """A fresh run (optionally warm-started): config.yaml, curriculum, first reset."""
+        cfg = self.cfg
+        if cfg.init_from is not None:
+            self._warm_start(cfg.init_from)
+        with open(os.path.join(cfg.run_dir, "config.yaml"), "w", encoding="utf-8") as f:
+            yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
+        self.env.set_curriculum(self.curriculum.params)
+        self.obs, _ = self.env.reset(seed=cfg.seed)
+        self.lineage = [_lineage_entry(self.call, 0)]
+
+    def _warm_start(self, folder: str) -> None:
+        """Weights (and replay) of another run's checkpoint folder; see the module docstring."""
+        state_path = os.path.join(folder, "state.pt")
+        if not os.path.isfile(state_path):
+            raise TrainConfigError(
+                f"init_from: {folder!r} is not a checkpoint folder (no state.pt; give "
+                "<run_dir>/checkpoints/step_N)"
+            )
+        state = torch.load(state_path, weights_only=False)
+        try:
+            self.agent.online.load_state_dict(state["agent"]["online"])
+            self.agent.target.load_state_dict(state["agent"]["target"])
+        except RuntimeError as exc:
+            raise TrainConfigError(f"init_from {folder!r}: network does not match: {exc}") from None
+        if self.cfg.init_replay:
+            replay_path = os.path.join(folder, "replay.npz")
+            if not os.path.isfile(replay_path):
+                raise TrainConfigError(
+                    f"init_from {folder!r} has no replay.npz (init_replay: false?)"
+                )
+            self.replay.load(replay_path)
+            self.replay.end_episodes()
+        # that run's own lineage, so this network's metadata says how to make its start
+        metadata = state.get("metadata") or _model_metadata(folder)
+        self.warm_start = {"checkpoint": folder, "metadata": metadata}
+
+    def _resume(self, folder: str) -> None:
+        """Restore the checkpoint ``folder`` of this run; refuse a changed config."""
+        cfg = self.cfg
+        state = torch.load(os.path.join(folder, "state.pt"), weights_only=False)
+        _check_resumable(cfg, dict(state["config"]))
+        self.agent.load_state_dict(state["agent"])
+        self.replay.load(os.path.join(folder, "replay.npz"))
+        self.curriculum.load_state_dict(state["curriculum"])
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        self.step, self.episodes_done = int(state["step"]), int(state["episodes"])
+        self.pending_updates = int(state["pending_updates"])
+        self.episode_stats.extend(state["episode_stats"])
+        self.best_eval = float(state.get("best_eval", -math.inf))
+        self.env.set_curriculum(self.curriculum.params)
+        if state["env"] is not None and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(state["env"])
+            self.obs = state["obs"]
+        else:  # the env cannot be restored: start fresh episodes, close the open ones
+            reseed = int(np.random.SeedSequence([cfg.seed, self.step]).generate_state(1)[0] >> 1)
+            self.obs, _ = self.env.reset(seed=reseed)
+            self.replay.end_episodes()
+        # checkpoints from before run records: the steps up to here are of an unknown call
+        earlier = state.get("lineage") or [_lineage_entry(None, 0)]
+        self.lineage = [*earlier, _lineage_entry(self.call, self.step)]
+        self.warm_start = state.get("warm_start")
+        _cut_csv(os.path.join(cfg.run_dir, "progress.csv"), self.step)
+        _cut_csv(os.path.join(cfg.run_dir, "eval.csv"), self.step)
+
+
+def _check_resumable(cfg: TrainConfig, saved: Dict[str, Any]) -> None:
+    """total_steps may grow and the thread count follow the machine; all else must match."""
+    now = cfg.to_dict()
+    saved["d3qn"] = dict(saved["d3qn"])
+    if saved["d3qn"].get("per_beta_steps") is None:
+        # written before per_beta_steps was its own key: beta followed that total_steps
+        saved["d3qn"]["per_beta_steps"] = saved["total_steps"]
+    for cfg_dict in (saved, now):
+        cfg_dict["d3qn"] = {k: v for k, v in cfg_dict["d3qn"].items() if k != "num_threads"}
+    differ = sorted(k for k in now if k != "total_steps" and saved.get(k) != now[k])
+    if differ:
+        raise TrainConfigError(
+            f"cannot resume {cfg.run_dir}: config differs from the checkpoint's in "
+            f"{', '.join(differ)}"
+        )
+
+
+# --------------------------------------------------------------------------- logs
+
+
+class ProgressLog:
+    """progress.csv (appended, LOG_COLUMNS) and TensorBoard scalars under ``train/``."""
+
+    def __init__(self, run_dir: str, step: int, resumed: bool) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        # purge_step drops the events a killed call wrote after the checkpoint resumed from
+        self.tensorboard = SummaryWriter(
+            os.path.join(run_dir, "tb"), purge_step=step + 1 if resumed else None
+        )
+        path = os.path.join(run_dir, "progress.csv")
+        new_file = not os.path.exists(path)
+        self._file = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115 (close())
+        self._csv = csv.DictWriter(self._file, LOG_COLUMNS)
+        if new_file:
+            self._csv.writeheader()
+
+    def write(self, row: Mapping[str, float]) -> None:
+        self._csv.writerow(row)
+        self._file.flush()
+        for key, value in row.items():
+            if key != "step" and not (isinstance(value, float) and math.isnan(value)):
+                self.tensorboard.add_scalar(f"train/{key}", value, row["step"])
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        self.tensorboard.add_scalar(tag, value, step)
+
+    def close(self) -> None:
+        self._file.close()
+        self.tensorboard.close()
+
+
+class RunRecord:
+    """record.yaml: one entry per call of :func:`train` (module docstring, "Run record").
+
+    Reads the entries of earlier calls, appends this call's and rewrites the whole file
+    atomically on every :meth:`update`, so a reader never sees half a file.
+    """
+
+    def __init__(self, path: str, call: Mapping[str, Any], start_step: int) -> None:
+        self.path = path
+        self.data: Dict[str, Any] = {"invocations": []}
+        if os.path.exists(path):
+            with open(path, encoding="utf-8") as f:
+                self.data = yaml.safe_load(f) or self.data
+        elif start_step > 0:  # a run resumed from a checkpoint older than run records
+            self.data["unrecorded_steps"] = start_step
+        self.entry = {
+            **{k: v for k, v in call.items() if k != "config"},
+            "ended": None,
+            "outcome": "running",
+            "start_step": start_step,
+            "last_checkpoint": None,
+            "end_step": None,
+            "config": call["config"],
+        }
+        self.data["invocations"].append(self.entry)
+        self._write()
+
+    def update(self, **values: Any) -> None:
+        self.entry.update(values)
+        self._write()
+
+    def _write(self) -> None:
+        text = "# written by training.trainer at each start, checkpoint and end; do not edit\n"
+        text += yaml.safe_dump(self.data, sort_keys=False)
+        _atomic_write_bytes(self.path, text.encode("utf-8"))
+
+
+def _describe_call(command: str, cfg: TrainConfig) -> Dict[str, Any]:
+    """What this call is: the command, code version and the resolved config."""
+    commit, dirty = _git_state()
+    return {
+        "command": command,
+        "started": _utc_now(),
+        "cwd": os.getcwd(),
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "versions": {
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "torch": str(torch.__version__),  # a str subclass yaml cannot write
+        },
+        "config": cfg.to_dict(),
+    }
+
+
+def _lineage_entry(call: Optional[Mapping[str, Any]], start_step: int) -> Dict[str, Any]:
+    if call is None:
+        return {"command": None, "git_commit": None, "git_dirty": None, "started": None,
+                "start_step": start_step}  # fmt: skip
+    keys = ("command", "git_commit", "git_dirty", "started")
+    return {**{k: call[k] for k in keys}, "start_step": start_step}
+
+
+def _git_state() -> Tuple[Optional[str], Optional[bool]]:
+    """(commit, dirty) of the checkout this package is in; (None, None) outside git."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*args: str) -> Optional[str]:
+        try:
+            out = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                                 timeout=30, check=True)  # fmt: skip
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout
+
+    commit = git("rev-parse", "HEAD")
+    if commit is None:
+        return None, None
+    status = git("status", "--porcelain")
+    return commit.strip(), None if status is None else bool(status.strip())
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _model_metadata(folder: str) -> Optional[Dict[str, Any]]:
+    """The metadata of a checkpoint's model.pt, for checkpoints whose state.pt has none
+    (written before run records); None for stand-in networks."""
+    path = os.path.join(folder, "model.pt")
+    if not os.path.isfile(path):
+        return None
+    payload = torch.load(path, map_location="cpu", weights_only=False)
+    metadata = payload.get("metadata") if isinstance(payload, dict) else None
+    return dict(metadata) if isinstance(metadata, dict) else None
 
 
 # --------------------------------------------------------------------------- files
@@ -264,336 +885,25 @@ def _cut_csv(path: str, step: int) -> None:
     _atomic_write_bytes(path, out.getvalue().encode("utf-8"))
 
 
-# --------------------------------------------------------------------------- the loop
-
-
-def train(
-    config: Union[TrainConfig, str, os.PathLike],
-    resume: bool = False,
-    env_factory: Optional[EnvFactory] = None,
-    network_factory: Callable[[], torch.nn.Module] = default_network,
-    total_steps: Optional[int] = None,
-    progress: bool = True,
-    validator: Optional[Callable[[D3QNAgent, TrainConfig], Dict[str, float]]] = None,
-) -> TrainResult:
-    """Train (or, with ``resume``, go on training) the run that ``config`` describes.
-
-    ``env_factory(num_envs, seed, **cfg.env)`` returns a VecNavEnv-like object (default:
-    training.envs.make_vec_env). ``total_steps`` overrides the config's (e.g. to extend a
-    finished run with ``resume``). ``validator(agent, cfg) -> {set: success rate}`` replaces
-    the greedy validation on training.evaluate's test sets (tests).
-    """
-    cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_yaml(config)
-    if total_steps is not None:
-        cfg.total_steps = int(total_steps)
-    d = cfg.d3qn
-    env_factory = env_factory or _default_env_factory
-    run_dir = cfg.run_dir
-    ckpt_root = os.path.join(run_dir, "checkpoints")
-    csv_path = os.path.join(run_dir, "progress.csv")
-    os.makedirs(ckpt_root, exist_ok=True)
-    latest = _latest_checkpoint(run_dir)
-    if latest is not None and not resume:
-        raise TrainConfigError(
-            f"{run_dir} already holds a run (checkpoint {os.path.basename(latest)}): pass "
-            "--resume or choose another run_dir"
-        )
-    torch.set_num_threads(d.num_threads)
-
-    torch.manual_seed(cfg.seed)
-    agent = D3QNAgent(d, network_factory)
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
-    env = env_factory(cfg.num_envs, cfg.seed, **cfg.env)
-    replay = PrioritizedReplay(
-        d.replay_capacity,
-        num_envs=cfg.num_envs,
-        alpha=d.per_alpha,
-        eps=d.per_eps,
-        seed=int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0]),
-        **_replay_shape(env),
-    )
-    curriculum = Curriculum.from_config(cfg.curriculum)
-    episodes: deque = deque(maxlen=cfg.stats_window)
-    step = episodes_done = 0
-    pending_updates = 0  # env transitions not yet turned into updates
-
-    if latest is not None:
-        state = torch.load(os.path.join(latest, "state.pt"), weights_only=False)
-        saved = dict(state["config"])
-        now = cfg.to_dict()
-        # total_steps may grow and the thread count follow the machine; all else must match
-        for cfg_dict in (saved, now):
-            cfg_dict["d3qn"] = {k: v for k, v in cfg_dict["d3qn"].items() if k != "num_threads"}
-        differ = sorted(k for k in now if k != "total_steps" and saved.get(k) != now[k])
-        if differ:
-            raise TrainConfigError(
-                f"cannot resume {run_dir}: config differs from the checkpoint's in "
-                f"{', '.join(differ)}"
-            )
-        agent.load_state_dict(state["agent"])
-        replay.load(os.path.join(latest, "replay.npz"))
-        curriculum.load_state_dict(state["curriculum"])
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-        step, episodes_done = int(state["step"]), int(state["episodes"])
-        pending_updates = int(state["pending_updates"])
-        episodes.extend(state["episode_stats"])
-        env.set_curriculum(curriculum.params)
-        if state["env"] is not None and hasattr(env, "load_state_dict"):
-            env.load_state_dict(state["env"])
-            obs = state["obs"]
-        else:  # the env cannot be restored: start fresh episodes, close the open ones
-            reseed = int(np.random.SeedSequence([cfg.seed, step]).generate_state(1)[0] >> 1)
-            obs, _ = env.reset(seed=reseed)
-            replay.end_episodes()
-        _cut_csv(csv_path, step)
-        best_eval = float(state.get("best_eval", -math.inf))
-    else:
-        if cfg.init_from is not None:
-            _warm_start(cfg, agent, replay)
-        with open(os.path.join(run_dir, "config.yaml"), "w", encoding="utf-8") as f:
-            yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
-        env.set_curriculum(curriculum.params)
-        obs, _ = env.reset(seed=cfg.seed)
-        best_eval = -math.inf
-
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(os.path.join(run_dir, "tb"), purge_step=step + 1 if latest else None)
-    new_csv = not os.path.exists(csv_path)
-    csv_file = open(csv_path, "a", newline="", encoding="utf-8")  # noqa: SIM115 (closed below)
-    csv_writer = csv.DictWriter(csv_file, LOG_COLUMNS)
-    if new_csv:
-        csv_writer.writeheader()
-
-    rows: List[Dict[str, float]] = []
-    losses: List[float] = []
-    window_stats: Dict[str, List[float]] = {"loss": [], "mean_q": [], "td_abs_mean": []}
-    last_log = (step, agent.updates, time.perf_counter())
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=cfg.total_steps, initial=step, unit="step", dynamic_ncols=True)
-
-    last_checkpoint = step if latest is not None else -1
-
-    def run_meta(**extra: Any) -> Dict[str, Any]:
-        """Metadata of an exported network: where in the run it was taken."""
-        meta = {"step": step, "updates": agent.updates, "seed": cfg.seed, "stage": curriculum.stage}
-        meta.update(extra)
-        return meta
-
-    def checkpoint() -> None:
-        nonlocal last_checkpoint
-        if last_checkpoint == step:
-            return
-        last_checkpoint = step
-        name = f"step_{step:010d}"
-        tmp = os.path.join(ckpt_root, "." + name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        os.makedirs(tmp)
-        _export_model(os.path.join(tmp, "model.pt"), agent, cfg, env, run_meta(), "float32")
-        state = {
-            "config": cfg.to_dict(),
-            "agent": agent.state_dict(),
-            "curriculum": curriculum.state_dict(),
-            "rng": rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-            "step": step,
-            "episodes": episodes_done,
-            "pending_updates": pending_updates,
-            "episode_stats": list(episodes),
-            "env": env.state_dict() if hasattr(env, "state_dict") else None,
-            "obs": {k: np.array(v) for k, v in obs.items()},
-            "best_eval": best_eval,
-        }
-        buffer = io.BytesIO()
-        torch.save(state, buffer)
-        _atomic_write_bytes(os.path.join(tmp, "state.pt"), buffer.getvalue())
-        replay.save(os.path.join(tmp, "replay.npz"))
-        final = os.path.join(ckpt_root, name)
-        shutil.rmtree(final, ignore_errors=True)
-        os.replace(tmp, final)
-        _atomic_write_bytes(os.path.join(ckpt_root, "latest"), name.encode("utf-8"))
-        kept = sorted(n for n in os.listdir(ckpt_root) if n.startswith("step_"))
-        for old in kept[: -cfg.keep_checkpoints]:
-            shutil.rmtree(os.path.join(ckpt_root, old), ignore_errors=True)
-
-    def log_row() -> None:
-        nonlocal last_log
-        now = time.perf_counter()
-        dt = max(now - last_log[2], 1e-9)
-
-        def rate(key: str) -> float:
-            return float(np.mean([e[key] for e in episodes])) if episodes else math.nan
-
-        def mean(key: str) -> float:
-            return float(np.mean(window_stats[key])) if window_stats[key] else math.nan
-
-        row = {
-            "step": step,
-            "episodes": episodes_done,
-            "success_rate": rate("success"),
-            "collision_rate": rate("collision"),
-            "timeout_rate": rate("timeout"),
-            "mean_return": rate("return"),
-            "mean_length": rate("length"),
-            "epsilon": epsilon_at(step, d),
-            "beta": beta_at(step, d),
-            "stage": curriculum.stage,
-            "updates": agent.updates,
-            "loss": mean("loss"),
-            "mean_q": mean("mean_q"),
-            "td_abs_mean": mean("td_abs_mean"),
-            "updates_per_s": (agent.updates - last_log[1]) / dt,
-            "env_steps_per_s": (step - last_log[0]) / dt,
-        }
-        csv_writer.writerow(row)
-        csv_file.flush()
-        for key, value in row.items():
-            if key != "step" and not (isinstance(value, float) and math.isnan(value)):
-                writer.add_scalar(f"train/{key}", value, step)
-        rows.append(row)
-        for values in window_stats.values():
-            values.clear()
-        last_log = (step, agent.updates, now)
-
-    eval_path = os.path.join(run_dir, "eval.csv")
-    if latest is not None:
-        _cut_csv(eval_path, step)
-
-    def validate() -> None:
-        nonlocal best_eval
-        rates = (validator or _validate)(agent, cfg)
-        score = float(np.mean(list(rates.values())))
-        improved = score > best_eval
-        if improved:
-            best_eval = score
-            meta = run_meta(validation_success=rates)
-            _export_model(
-                os.path.join(run_dir, "model_best_fp16.pt"), agent, cfg, env, meta, "float16"
-            )
-        new_file = not os.path.exists(eval_path)
-        with open(eval_path, "a", newline="", encoding="utf-8") as f:
-            eval_writer = csv.writer(f)
-            if new_file:
-                eval_writer.writerow(["step", *[f"success_{k}" for k in rates], "mean", "best"])
-            eval_writer.writerow([step, *rates.values(), score, int(improved)])
-        for key, value in rates.items():
-            writer.add_scalar(f"eval/success_{key}", value, step)
-        if bar is not None:
-            summary = ", ".join(f"{k} {v:.2f}" for k, v in rates.items())
-            bar.write(f"validation at step {step}: {summary}" + (" (best)" if improved else ""))
-
-    try:
-        while step < cfg.total_steps:
-            epsilon = epsilon_at(step, d)
-            actions = agent.act(obs, epsilon, rng)
-            next_obs, rewards, terminated, truncated, infos = env.step(actions)
-            # the auto-reset env returns the new episode's first obs; the replay needs the last
-            true_next = {k: np.array(v, copy=True) for k, v in next_obs.items()}
-            for i, info in enumerate(infos):
-                if terminated[i] or truncated[i]:
-                    for k in true_next:
-                        true_next[k][i] = info["final_obs"][k]
-            replay.add_batch(obs, actions, rewards, true_next, terminated, truncated)
-            obs = next_obs
-            step += cfg.num_envs
-
-            for info in infos:
-                if "episode" not in info:
-                    continue
-                ep = info["episode"]
-                episodes_done += 1
-                episodes.append({k: float(ep[k]) for k in ("return", "length", "success",
-                                                           "collision", "timeout")})  # fmt: skip
-                if curriculum.record(bool(ep["success"])):
-                    env.set_curriculum(curriculum.params)
-
-            if step >= d.learning_starts:
-                pending_updates += cfg.num_envs
-                while pending_updates >= d.train_every:
-                    pending_updates -= d.train_every
-                    batch = replay.sample(d.batch_size, beta_at(step, d))
-                    out = agent.update(batch)
-                    replay.update_priorities(batch.indices, out["td_errors"])
-                    agent.maybe_sync_target()
-                    losses.append(out["loss"])
-                    for key in window_stats:
-                        window_stats[key].append(out[key])
-
-            if step // cfg.log_every > (step - cfg.num_envs) // cfg.log_every:
-                log_row()
-            if cfg.eval_every and step // cfg.eval_every > (step - cfg.num_envs) // cfg.eval_every:
-                validate()  # before the checkpoint, so a resumed run has its best score
-            if step // cfg.checkpoint_every > (step - cfg.num_envs) // cfg.checkpoint_every:
-                checkpoint()
-            if bar is not None:
-                bar.update(cfg.num_envs)
-                if episodes:
-                    success = np.mean([e["success"] for e in episodes])
-                    bar.set_postfix(success=f"{success:.2f}", stage=curriculum.stage,
-                                    eps=f"{epsilon:.2f}", refresh=False)  # fmt: skip
-        if not rows or rows[-1]["step"] != step:
-            log_row()
-        checkpoint()
-        _export_model(
-            os.path.join(run_dir, "model_final_fp16.pt"), agent, cfg, env, run_meta(), "float16"
-        )
-    finally:
-        if bar is not None:
-            bar.close()
-        csv_file.close()
-        writer.close()
-        if hasattr(env, "close"):
-            env.close()
-    return TrainResult(agent, step, agent.updates, episodes_done, curriculum.stage, rows, losses)
-
-
-def _warm_start(cfg: TrainConfig, agent: D3QNAgent, replay: PrioritizedReplay) -> None:
-    """Weights (and replay) of another run's checkpoint folder; see the module docstring."""
-    folder = cfg.init_from
-    state_path = os.path.join(folder, "state.pt")
-    if not os.path.isfile(state_path):
-        raise TrainConfigError(
-            f"init_from: {folder!r} is not a checkpoint folder (no state.pt; give "
-            "<run_dir>/checkpoints/step_N)"
-        )
-    state = torch.load(state_path, weights_only=False)
-    try:
-        agent.online.load_state_dict(state["agent"]["online"])
-        agent.target.load_state_dict(state["agent"]["target"])
-    except RuntimeError as exc:
-        raise TrainConfigError(f"init_from {folder!r}: network does not match: {exc}") from None
-    if cfg.init_replay:
-        replay_path = os.path.join(folder, "replay.npz")
-        if not os.path.isfile(replay_path):
-            raise TrainConfigError(f"init_from {folder!r} has no replay.npz (init_replay: false?)")
-        replay.load(replay_path)
-        replay.end_episodes()
-
-
 def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
-    """Greedy success rate of the online network per validation set (fixed seeds)."""
-    from training.evaluate import make_env, run_episodes
+    """Success rate per validation set (fixed seeds from ``eval_seed``) of the online network
+    as the robot runs it: planner + safety layer + goal monitor + replanning, through the
+    same ``training.evaluate.run_task`` as the published test tables."""
+    from drl_local_planner.observation import ObservationConfig
+    from training.evaluate import evaluate, generated_set, network_planner
 
-    def act(env: Any, obs: Mapping[str, np.ndarray]):
-        q = agent.q_values(obs["maps"][None], obs["vector"][None])
-        return "action", int(np.argmax(q[0]))
-
-    seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
+    obs_cfg = ObservationConfig.from_dict((cfg.env or {}).get("observation") or {})
+    planner = network_planner(agent.q_values, obs_cfg)
+    task_sets = [generated_set(name, cfg.eval_seed, cfg.eval_episodes) for name in cfg.eval_sets]
+    # The validation worlds are the test sets' own: training's sim settings (e.g. laser
+    # noise of a noise-trained run) stay out of them, as in the test tables.
+    env = {k: v for k, v in (cfg.env or {}).items() if k != "sim"}
     agent.online.eval()
-    rates = {}
-    for name in cfg.eval_sets:
-        env = make_env(name, 0.0, cfg.env)
-        try:
-            records = run_episodes(env, act, seeds)
-        finally:
-            env.close()
-        rates[name] = float(np.mean([r["success"] for r in records]))
-    agent.online.train()
-    return rates
+    try:
+        rows = evaluate({"d3qn": planner}, task_sets, progress=False, env_overrides=env)
+    finally:
+        agent.online.train()
+    return {row.test_set: row.success_rate for row in rows}
 
 
 def _replay_shape(env: Any) -> Dict[str, int]:
