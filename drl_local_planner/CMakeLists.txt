@@ -11,6 +11,7 @@ catkin_install_python(PROGRAMS
   scripts/costmap_node
   scripts/planner_node
   scripts/bringup
+  scripts/bag_eval
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 
 install(DIRECTORY rviz models config

@@ -1,5 +1,7 @@
-"""training.bag_eval: bags written in tmp_path the way `rosbag record` writes them, metrics
-checked against numbers computed by hand, bad bags, outputs, replay, and one real recording."""
+"""drl_local_planner.bag_eval: bags written in tmp_path the way `rosbag record` writes them,
+with the traits of real robots' bags (no goals, clock offsets, bursts, mixed tf and tf2, a
+localisation jump, wrong topic types), metrics checked against numbers computed by hand, bad
+bags, outputs, replay, and one real recording."""
 
 from __future__ import annotations
 
@@ -8,7 +10,9 @@ import csv
 import json
 import math
 import signal
+import struct
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -17,7 +21,7 @@ import pytest
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from training import bag_eval
+from drl_local_planner import bag_eval
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / "drl_local_planner" / "models" / "d3qn_untrained.pt"
@@ -37,6 +41,7 @@ EXTRA_MSGS = {
         "std_msgs/Header header\nint32 x\nint32 y\nuint32 width\nuint32 height\nint8[] data"
     ),
     "tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms",
+    "tf/msg/tfMessage": "geometry_msgs/TransformStamped[] transforms",
     "box2d_sim/msg/Collision": (
         "std_msgs/Header header\nstring robot\nstring[] hit\ngeometry_msgs/Point[] points"
     ),
@@ -52,7 +57,7 @@ def store():
 
 
 class Msgs:
-    """Small message builders over one typestore."""
+    """Small message builders over one typestore; `stamp` defaults to the record time."""
 
     def __init__(self, store) -> None:
         self.s = store
@@ -80,7 +85,7 @@ class Msgs:
     def twist(self, v: float, w: float = 0.0):
         return self.T["geometry_msgs/msg/Twist"](linear=self.vec(v), angular=self.vec(z=w))
 
-    def odom(self, t: float, x: float, y: float, v: float, yaw: float = 0.0):
+    def odom(self, t: float, x: float, y: float, v: float, yaw: float = 0.0, w: float = 0.0):
         T = self.T
         cov = np.zeros(36, dtype=np.float64)
         return T["nav_msgs/msg/Odometry"](
@@ -89,7 +94,9 @@ class Msgs:
             pose=T["geometry_msgs/msg/PoseWithCovariance"](
                 pose=self.pose(x, y, yaw), covariance=cov
             ),
-            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=self.twist(v), covariance=cov),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=self.twist(v, w), covariance=cov
+            ),
         )
 
     def pose_stamped(self, t: float, x: float, y: float, frame: str = "map"):
@@ -140,10 +147,11 @@ class Msgs:
             points=[self.T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0)],
         )
 
-    def tf(self, t: float, parent: str, child: str, x: float, y: float, yaw: float = 0.0):
+    def tf(self, t: float, parent: str, child: str, x: float, y: float, yaw: float = 0.0,
+           kind: str = "tf2_msgs/msg/TFMessage"):  # fmt: skip
         T = self.T
         pose = self.pose(x, y, yaw)
-        return T["tf2_msgs/msg/TFMessage"](
+        return T[kind](
             transforms=[
                 T["geometry_msgs/msg/TransformStamped"](
                     header=self.header(t, parent),
@@ -209,29 +217,36 @@ TYPES = {
 }
 
 
-def write_bag(path: Path, store, messages) -> Path:
-    """messages: (topic, record time s, msg); connections carry the msg definitions."""
+def write_bag(path: Path, store, messages, empty=()) -> Path:
+    """messages: (topic, record time s, msg); the type is the message's own (so one topic
+    may carry two types, as tf and tf2 do on real robots). `empty`: (topic, type) of
+    connections without messages."""
     with Writer(path) as writer:
         conns = {}
+        for topic, kind in empty:
+            conns[topic, kind] = writer.add_connection(topic, kind, typestore=store)
         for topic, t, msg in sorted(messages, key=lambda m: m[1]):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, TYPES[topic], typestore=store)
-            raw = store.serialize_ros1(msg, TYPES[topic])
-            writer.write(conns[topic], round(t * 1e9), raw)
+            kind = msg.__msgtype__
+            if (topic, kind) not in conns:
+                conns[topic, kind] = writer.add_connection(topic, kind, typestore=store)
+            raw = store.serialize_ros1(msg, kind)
+            writer.write(conns[topic, kind], round(t * 1e9), raw)
     return path
 
 
-def straight_drive(msgs, t0: float = 0.0, status: int = 3, x0: float = 0.0):
-    """2 m along +x at 0.5 m/s in 4 s: odom at 10 Hz, cmd_vel at 5 Hz, goal and result."""
+def straight_drive(msgs, t0: float = 0.0, status: int = 3, x0: float = 0.0, offset: float = 0.0):
+    """2 m along +x at 0.5 m/s in 4 s: odom at 10 Hz, cmd_vel at 5 Hz, goal and result.
+
+    `offset`: header stamps this many seconds ahead of record time (the robot's clock)."""
     out = []
     for k in range(41):
         t = t0 + 0.1 * k
-        out.append(("/odom", t, msgs.odom(t, x0 + 0.05 * k, 0.0, 0.5)))
+        out.append(("/odom", t, msgs.odom(t + offset, x0 + 0.05 * k, 0.0, 0.5)))
         if k % 2 == 0:
-            out.append(("/scan", t, msgs.scan(t, [1.0] * 19)))
+            out.append(("/scan", t, msgs.scan(t + offset, [1.0] * 19)))
     for k in range(20):
         t = t0 + 0.2 * k
-        # w alternates 0, 0.1 (|dw| = 0.1 per step); one safety stop at t0 + 2.0.
+        # w alternates 0, 0.1; one safety stop at t0 + 2.0 (the planner goes on after it).
         v, w = (0.0, 0.0) if k == 10 else (0.5, 0.1 * (k % 2))
         out.append(("/cmd_vel", t, msgs.twist(v, w)))
     out.append(("/cmd_vel", t0 + 4.0, msgs.twist(0.0)))  # move_base's zero on success
@@ -240,10 +255,17 @@ def straight_drive(msgs, t0: float = 0.0, status: int = 3, x0: float = 0.0):
     return out
 
 
-def evaluate(path: Path, **topics):
+def evaluate(path: Path, cfg=None, **topics):
+    cfg = cfg or bag_eval.EvalConfig()
     names = bag_eval.TopicConfig(**topics)
     data = bag_eval.read_bag(path, names)
-    return bag_eval.evaluate(data, names, bag_eval.EvalConfig())
+    return bag_eval.evaluate(data, names, cfg)
+
+
+def png_size(path: Path):
+    raw = path.read_bytes()
+    assert raw[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", raw[16:24])
 
 
 # --------------------------------------------------------------------------- pure functions
@@ -255,6 +277,7 @@ def test_barn_score_by_hand():
     assert bag_eval.barn_score(True, 2.0, 1.0) == pytest.approx(0.5)  # clipped at 2 OT
     assert bag_eval.barn_score(True, 2.0, 20.0) == pytest.approx(0.125)  # clipped at 8 OT
     assert bag_eval.barn_score(False, 2.0, 4.0) == 0.0
+    assert bag_eval.barn_score(True, 2.0, 40.0, speed=0.2) == pytest.approx(0.25)
 
 
 def test_jerk_of_quadratic_speed_is_constant():
@@ -278,26 +301,56 @@ def test_transform_tree_chains_and_inverts():
     assert tree.lookup("map", "elsewhere", np.array([0.0])) is None
 
 
-# --------------------------------------------------------------------------- bags
+def test_clock_offset_and_bursts_by_hand():
+    record = np.arange(10) * 0.1
+    assert bag_eval.clock_offset(record + 22.0, record) == pytest.approx(22.0)
+    assert math.isnan(bag_eval.clock_offset(np.full(10, np.nan), record))
+    # 50 Hz stamps; the recorder gets them 20 at a time, 1.5 ms apart.
+    stamps = 0.02 * np.arange(60)
+    arrived = 0.4 * (np.arange(60) // 20 + 1) + 0.0015 * (np.arange(60) % 20)
+    assert bag_eval.detect_bursts(arrived, stamps) == (3, 20, pytest.approx(0.0285))
+    assert bag_eval.detect_bursts(stamps, stamps) == (0, 0, 0.0)
+
+
+def test_safety_stops_need_the_planner_to_go_on():
+    # stop, go on, stop at the end: one safety stop (the last zero is the goal's sign-off)
+    v = np.array([0.5, 0.0, 0.0, 0.5, 0.5, 0.0])
+    assert bag_eval.safety_stops(v, np.zeros(6)) == 1
+    assert bag_eval.safety_stops(np.zeros(3), np.zeros(3)) == 0
+
+
+# --------------------------------------------------------------------------- goal bags
 
 
 def test_straight_drive_metrics_by_hand(tmp_path, store, msgs):
     bag = write_bag(tmp_path / "drive.bag", store, straight_drive(msgs))
     result = evaluate(bag)
-    (goal,) = result["goals"]
+    (goal,) = result["windows"]
+    assert goal.kind == "goal"
     assert goal.outcome == "success" and goal.status.startswith("SUCCEEDED")
-    assert goal.time_s == pytest.approx(4.0)
+    assert goal.duration_s == pytest.approx(4.0)
     assert goal.path_length_m == pytest.approx(2.0)
     assert goal.mean_speed == pytest.approx(0.5)
     assert goal.max_speed == pytest.approx(0.5)
     assert goal.jerk_rms == pytest.approx(0.0, abs=1e-9)
-    assert goal.mean_abs_dw == pytest.approx(0.1)
+    # w: 0, 0.1, 0, ... over 20 commands, then move_base's 0 at 4.0 s: 20 changes of 0.1 rad/s
+    # in the 4.0 s the commands span.
+    assert goal.mean_abs_dw_per_s == pytest.approx(20 * 0.1 / 4.0)
     assert goal.safety_stops == 1  # the zero at 2.0 s; the zero at the result is move_base's
     # Laser at the centre (no tf): clearance is the smallest valid range.
     assert goal.min_clearance_m == pytest.approx(1.0)
+    assert goal.near_misses == 0 and goal.collisions == 0
     assert goal.reference_length_m == pytest.approx(2.0)
-    assert goal.barn_score == pytest.approx(0.25)
+    # OT at the measured top speed 0.5 m/s: 4 s; AT = 4 s is clipped up to 2 OT = 8 s.
+    assert goal.barn_score == pytest.approx(0.5)
     assert result["summary"]["success_rate"] == 1.0
+    assert any("top speed measured in the bag, 0.500 m/s" in n for n in result["notes"])
+
+
+def test_max_speed_sets_the_barn_reference(tmp_path, store, msgs):
+    bag = write_bag(tmp_path / "drive.bag", store, straight_drive(msgs))
+    (goal,) = evaluate(bag, bag_eval.EvalConfig(max_speed=2.0))["windows"]
+    assert goal.barn_score == pytest.approx(0.25)  # OT = 1 s, AT = 4 s
 
 
 def test_global_plan_is_the_reference_and_laser_mount_counts(tmp_path, store, msgs):
@@ -306,7 +359,7 @@ def test_global_plan_is_the_reference_and_laser_mount_counts(tmp_path, store, ms
         ("/tf_static", 0.0, msgs.tf(0.0, "base_link", "laser", 0.1, 0.0)),
     ]
     bag = write_bag(tmp_path / "plan.bag", store, straight_drive(msgs) + extra)
-    (goal,) = evaluate(bag)["goals"]
+    (goal,) = evaluate(bag, bag_eval.EvalConfig(max_speed=2.0))["windows"]
     ot = 2 * math.sqrt(2) / 2.0
     assert goal.reference_length_m == pytest.approx(2 * math.sqrt(2))
     assert goal.barn_score == pytest.approx(ot / np.clip(4.0, 2 * ot, 8 * ot))
@@ -320,7 +373,7 @@ def test_collision_message_and_close_scan_are_collisions(tmp_path, store, msgs):
     messages.append(("/sim/collision", 2.0, msgs.collision(2.0, 1.2, 0.1)))
     messages = [m for m in messages if not (m[0] == "/scan" and m[1] == 12.0)]
     messages.append(("/scan", 12.0, msgs.scan(12.0, [1.0] * 9 + [0.15] + [1.0] * 9)))
-    goals = evaluate(write_bag(tmp_path / "hit.bag", store, messages))["goals"]
+    goals = evaluate(write_bag(tmp_path / "hit.bag", store, messages))["windows"]
     assert [g.outcome for g in goals] == ["collision", "collision"]
     assert goals[0].collision_points == [(1.2, 0.1)]
     assert goals[1].min_clearance_m == pytest.approx(0.15, abs=1e-6)
@@ -332,10 +385,10 @@ def test_aborted_result_and_unfinished_goal(tmp_path, store, msgs):
     messages = straight_drive(msgs, status=4)
     messages.append(("/move_base/goal", 4.0, msgs.action_goal(4.0, "late", 9.0, 0.0)))
     messages.append(("/odom", 6.0, msgs.odom(6.0, 2.0, 0.0, 0.0)))
-    goals = evaluate(write_bag(tmp_path / "abort.bag", store, messages))["goals"]
+    goals = evaluate(write_bag(tmp_path / "abort.bag", store, messages))["windows"]
     assert [g.outcome for g in goals] == ["aborted", "aborted"]
     assert goals[0].status.startswith("ABORTED")
-    assert goals[1].status == "bag ended" and goals[1].time_s == pytest.approx(2.0)
+    assert goals[1].status == "bag ended" and goals[1].duration_s == pytest.approx(2.0)
 
 
 def test_move_base_simple_goals_end_at_the_next_goal(tmp_path, store, msgs):
@@ -345,7 +398,7 @@ def test_move_base_simple_goals_end_at_the_next_goal(tmp_path, store, msgs):
         ("/move_base_simple/goal", 2.0, msgs.pose_stamped(2.0, 2.1, 0.0)),
     ]
     result = evaluate(write_bag(tmp_path / "simple.bag", store, messages))
-    first, second = result["goals"]
+    first, second = result["windows"]
     assert (first.t_start, first.t_end) == pytest.approx((0.0, 2.0))
     assert first.path_length_m == pytest.approx(1.0)
     assert first.outcome == "success"  # final distance 0 <= 0.3, no result on this topic
@@ -361,7 +414,7 @@ def test_pose_from_tf_when_odometry_is_missing(tmp_path, store, msgs):
     bag = write_bag(tmp_path / "tf.bag", store, messages)
     with pytest.raises(bag_eval.BagEvalError, match="topic /odom"):
         evaluate(bag)
-    (goal,) = evaluate(bag, pose_from="tf")["goals"]
+    (goal,) = evaluate(bag, pose_from="tf")["windows"]
     assert goal.path_length_m == pytest.approx(2.0)
     assert goal.start_x == pytest.approx(1.0)  # map -> odom offset applied
     assert goal.max_speed == pytest.approx(0.5)
@@ -408,7 +461,7 @@ def test_unindexed_bag_says_so_and_salvage_reads_it_all(tmp_path, store, msgs, c
     assert bag_eval.main([str(unindexed)]) == 2
     assert "not indexed (was rosbag record killed?)" in capsys.readouterr().err
     data = bag_eval.read_bag(unindexed, salvage=True)
-    (goal,) = bag_eval.evaluate(data, bag_eval.TopicConfig(), bag_eval.EvalConfig())["goals"]
+    (goal,) = bag_eval.evaluate(data, bag_eval.TopicConfig(), bag_eval.EvalConfig())["windows"]
     assert goal.path_length_m == pytest.approx(2.0) and goal.outcome == "success"
 
 
@@ -431,7 +484,7 @@ def test_two_bags_side_by_side_with_csv_json_png(tmp_path, store, msgs, capsys):
     out = {k: tmp_path / f"out.{k}" for k in ("csv", "json", "png")}
     code = bag_eval.main(
         [str(a), str(b), "--csv", str(out["csv"]), "--json", str(out["json"]), "--png",
-         str(out["png"])]
+         str(out["png"]), "--max-speed", "2"]
     )  # fmt: skip
     assert code == 0
     table = capsys.readouterr().out
@@ -444,27 +497,369 @@ def test_two_bags_side_by_side_with_csv_json_png(tmp_path, store, msgs, capsys):
     assert float(rows[0]["path_length_m"]) == pytest.approx(2.0)
     report = json.loads(out["json"].read_text())
     assert [b["summary"]["success_rate"] for b in report["bags"]] == [1.0, 0.0]
-    assert out["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png_size(out["png"])[0] > 0
 
 
-def test_replay_follows_costmap_updates(tmp_path, store, msgs):
+# --------------------------------------------------------------------------- real robots' traits
+
+
+def teleop_drive(msgs, offset: float = 0.0, odom: str = "/odom", scan: str = "/scan"):
+    """A gamepad drive without goals, 0-10 s, odometry at 10 Hz, scans at 5 Hz:
+
+    rest 0-1 s; +x at 0.2 m/s 1-5 s (0.8 m; cmd w +0.1 then -0.1 from 3 s); the operator lets
+    go at 5 s (one zero command, then nothing); rest 5-7 s; 0.2 m/s 7-9 s (0.4 m); one zero
+    at 9 s; rest to 10 s. Scans at 2 m, except a 0.25 m return at 3 s (driving: a near-miss)
+    and 0.1 m at 6 s (at rest: someone reaching for the robot, not a collision).
+    `offset`: header stamps this far ahead of record time."""
+    out, x = [], 0.0
+    for k in range(101):
+        t = 0.1 * k
+        moving = 10 <= k < 50 or 70 <= k < 90
+        out.append((odom, t, msgs.odom(t + offset, x, 0.0, 0.2 if moving else 0.0)))
+        x += 0.02 if moving else 0.0
+        if k % 2 == 0:
+            near = {30: 0.25, 60: 0.1}.get(k)
+            ranges = [2.0] * 19 if near is None else [2.0] * 9 + [near] + [2.0] * 9
+            out.append((scan, t, msgs.scan(t + offset, ranges)))
+        if moving:
+            w = 0.0 if k >= 70 else (0.1 if k < 30 else -0.1)
+            out.append(("/cmd_vel", t, msgs.twist(0.2, w)))
+        elif k in (50, 90):
+            out.append(("/cmd_vel", t, msgs.twist(0.0, 0.0)))
+    return out
+
+
+def test_teleop_bag_without_goals_by_hand(tmp_path, store, msgs, capsys):
+    """Item 1: the old tool refused this bag (rc 2). Every number below is by hand."""
+    bag = write_bag(tmp_path / "teleop.bag", store, teleop_drive(msgs))
+    result = evaluate(bag)
+    (seg,) = result["windows"]
+    assert seg.kind == "segment" and seg.outcome == ""
+    assert result["frame"] == "odom"
+    assert (seg.t_start, seg.t_end, seg.duration_s) == pytest.approx((0.0, 10.0, 10.0))
+    assert seg.path_length_m == pytest.approx(1.2)  # 0.8 + 0.4
+    assert seg.mean_speed == pytest.approx(0.12)  # 1.2 m / 10 s
+    assert seg.max_speed == pytest.approx(0.2)
+    assert seg.time_at_rest_s == pytest.approx(4.0)  # 0-1, 5-7, 9-10 s
+    assert seg.moving_speed == pytest.approx(0.2)  # 1.2 m / 6 s moving
+    assert seg.stops == 2  # at 5 s and at 9 s (the rest before the first motion is none)
+    # |dw|: +0.1 -> -0.1 at 3 s, -0.1 -> 0 at 5 s; the commands span 1..9 s.
+    assert seg.mean_abs_dw_per_s == pytest.approx(0.3 / 8.0)
+    assert seg.min_clearance_m == pytest.approx(0.1, abs=1e-6)
+    assert (seg.near_misses, seg.collisions, seg.contacts_at_rest) == (1, 0, 1)
+    kinds = [(e.kind, round(e.t, 3), round(e.value, 3)) for e in seg.events]
+    assert kinds == [("near-miss", 3.0, 0.25), ("contact at rest", 6.0, 0.1)]
+    assert (seg.start_x, seg.end_x) == pytest.approx((0.0, 1.2))
+    # The operator letting go of the stick is not a safety stop: n/a, with the reason.
+    assert math.isnan(seg.safety_stops)
+    assert seg.na["safety_stops"].startswith("no goal: the commands are an operator's")
+    assert math.isnan(seg.barn_score) and seg.na["barn_score"] == "no goal"
+    assert any("no goals (no /move_base/goal or /move_base_simple/goal in the bag)" in n
+               for n in result["notes"])  # fmt: skip
+
+    assert bag_eval.main([str(bag)]) == 0
+    table = capsys.readouterr().out
+    lines = {line.split("  ")[0]: line.split()[-1] for line in table.splitlines()[2:]}
+    assert lines["distance (m, odom)"] == "1.20"
+    assert lines["stops"] == "2"
+    assert lines["time at rest (s)"] == "4.0"
+    assert lines["safety stops"] == "n/a"
+    assert "success rate" not in table
+    assert "safety stops (teleop.bag): n/a, no goal: the commands are an operator's" in table
+
+
+def test_segments_as_windows_and_cut_at_stops(tmp_path, store, msgs):
+    bag = write_bag(tmp_path / "teleop.bag", store, teleop_drive(msgs))
+    parts = evaluate(bag, bag_eval.EvalConfig(segments="0:5,5:10"))["windows"]
+    assert [(p.t_start, p.t_end) for p in parts] == [(0.0, 5.0), (5.0, 10.0)]
+    assert [p.path_length_m for p in parts] == pytest.approx([0.8, 0.4])
+    cut = evaluate(bag, bag_eval.EvalConfig(segments="stops:1.5"))
+    # Only the 2 s rest at 5-7 s is longer than 1.5 s.
+    assert [t for p in cut["windows"] for t in (p.t_start, p.t_end)] == pytest.approx([0, 5, 7, 10])
+    assert [p.path_length_m for p in cut["windows"]] == pytest.approx([0.8, 0.4])
+    assert "--segments stops:1.5: 2 moving parts between rests > 1.5 s" in cut["notes"]
+    with pytest.raises(bag_eval.BagEvalError, match="expected whole, stops:SECONDS"):
+        evaluate(bag, bag_eval.EvalConfig(segments="first half"))
+
+
+def test_clock_offset_is_detected_and_aligned(tmp_path, store, msgs):
+    """Item 2: the robot's stamps 22 s ahead of the recorder: same numbers, and a note."""
+    plain = evaluate(write_bag(tmp_path / "a.bag", store, teleop_drive(msgs)))
+    ahead = evaluate(write_bag(tmp_path / "b.bag", store, teleop_drive(msgs, offset=22.0)))
+    assert ahead["clock"]["odom"]["offset_s"] == pytest.approx(22.0)
+    assert ahead["clock"]["odom"]["aligned"] and ahead["clock"]["scan"]["aligned"]
+    assert not plain["clock"]["odom"]["aligned"]
+    assert (
+        "clock: /odom header stamps are 22.000 s ahead of record time (median); aligned on it "
+        "(detected)" in ahead["notes"]
+    )
+    a, b = plain["windows"][0], ahead["windows"][0]
+    for key in ("path_length_m", "max_speed", "time_at_rest_s", "min_clearance_m",
+                "near_misses", "contacts_at_rest", "stops", "mean_abs_dw_per_s"):  # fmt: skip
+        assert getattr(b, key) == pytest.approx(getattr(a, key)), key
+    assert [round(e.t, 6) for e in b.events] == [round(e.t, 6) for e in a.events]
+
+
+def tf_burst_drive(msgs):
+    """tf only (no odometry): odom -> base_link at 50 Hz stamps, 0.5 m/s along x for 4 s,
+    recorded 20 transforms at a time, 1 ms apart (WiFi), plus the straight drive's goal."""
+    out = [m for m in straight_drive(msgs) if m[0] != "/odom"]
+    for i in range(200):
+        stamp = 0.01 + 0.02 * i  # a stamp of 0 means 'not stamped'
+        arrived = 0.4 * (i // 20 + 1) + 0.001 * (i % 20)
+        out.append(("/tf", arrived, msgs.tf(stamp, "odom", "base_link", 0.01 * i, 0.0)))
+    return out
+
+
+def test_bursts_are_reported_and_speed_comes_from_stamps(tmp_path, store, msgs):
+    """Item 2: differentiating by record time made 10 m/s out of 0.5 m/s."""
+    bag = write_bag(tmp_path / "burst.bag", store, tf_burst_drive(msgs))
+    result = evaluate(bag, pose_from="tf", global_frame="odom")
+    (goal,) = result["windows"]
+    assert goal.max_speed == pytest.approx(0.5)
+    assert goal.jerk_rms == pytest.approx(0.0, abs=1e-6)
+    assert goal.path_length_m == pytest.approx(0.01 * 199)  # poses stamped 0.01 .. 3.99 s
+    clock = result["clock"]["tf"]
+    assert (clock["bursts"], clock["largest_burst"]) == (10, 20)
+    assert clock["largest_burst_ms"] == pytest.approx(19.0)
+    assert (
+        "bursts: /tf has 10 burst(s), the largest 20 messages within 19 ms; derivatives use "
+        "header stamps" in result["notes"]
+    )
+
+
+def test_mixed_tf_and_tf2_on_one_topic(tmp_path, store, msgs, capsys):
+    """Item 7: old tf/tfMessage (map -> odom) and tf2 (laser mount) on the same /tf."""
+    messages = straight_drive(msgs)
+    for k in range(41):
+        t = 0.1 * k
+        messages.append(("/tf", t, msgs.tf(t, "map", "odom", 1.0, 0.0, kind="tf/msg/tfMessage")))
+        messages.append(("/tf", t, msgs.tf(t, "base_link", "laser", 0.1, 0.0)))
+    bag = write_bag(tmp_path / "mixed.bag", store, messages)
+    (goal,) = evaluate(bag, global_frame="map")["windows"]
+    assert (goal.start_x, goal.end_x) == pytest.approx((1.0, 3.0))  # through tf/tfMessage
+    assert goal.min_clearance_m == pytest.approx(math.hypot(0.1, 1.0), abs=1e-6)  # tf2 mount
+    assert goal.path_length_m == pytest.approx(2.0)
+    assert bag_eval.main([str(bag), "--list"]) == 0
+    listing = capsys.readouterr().out
+    tf_line = next(line for line in listing.splitlines() if line.strip().startswith("/tf "))
+    assert (
+        "tf/tfMessage, tf2_msgs/TFMessage" in tf_line
+        or "tf2_msgs/TFMessage, tf/tfMessage" in tf_line
+    )
+
+
+def test_goals_are_moved_into_the_global_frame(tmp_path, store, msgs):
+    """Item 3: a goal in map, evaluated in odom (map -> odom is 1 m along x)."""
+    messages = [m for m in straight_drive(msgs) if not m[0].startswith("/move_base")]
+    messages.append(("/move_base_simple/goal", 0.0, msgs.pose_stamped(0.0, 3.0, 0.0, "map")))
+    messages.append(("/tf_static", 0.0, msgs.tf(0.0, "map", "odom", 1.0, 0.0)))
+    bag = write_bag(tmp_path / "frames.bag", store, messages)
+    in_odom = evaluate(bag, global_frame="odom")
+    (goal,) = in_odom["windows"]
+    assert in_odom["frame"] == "odom"
+    assert (goal.goal_x, goal.goal_y) == pytest.approx((2.0, 0.0))
+    assert goal.final_distance_m == pytest.approx(0.0, abs=1e-9)
+    assert goal.outcome == "success"
+    (same,) = evaluate(bag)["windows"]  # in the goal's own frame
+    assert same.outcome == "success" and same.goal_x == pytest.approx(3.0)
+
+
+def test_localisation_jump_is_reported_not_driven(tmp_path, store, msgs):
+    """Item 3: a 0.3 m correction of map -> odom at 2 s is not 0.3 m of driving."""
+    messages = [m for m in straight_drive(msgs) if not m[0].startswith("/move_base")]
+    messages.append(("/move_base_simple/goal", 0.0, msgs.pose_stamped(0.0, 2.3, 0.0, "map")))
+    for k in range(41):
+        t = 0.1 * k
+        messages.append(("/tf", t, msgs.tf(t, "map", "odom", 0.3 if t >= 2.0 - 1e-9 else 0.0, 0.0)))
+    result = evaluate(write_bag(tmp_path / "jump.bag", store, messages))
+    (goal,) = result["windows"]
+    assert goal.path_length_m == pytest.approx(2.0)  # in odom; the map path is 2.3 m
+    assert goal.mean_speed == pytest.approx(0.5) and goal.mean_speed <= goal.max_speed
+    assert goal.loc_jumps == 1 and goal.loc_correction_m == pytest.approx(0.3)
+    (jump,) = [e for e in goal.events if e.kind == "jump"]
+    assert (jump.t, jump.value, jump.x) == pytest.approx((2.0, 0.3, 1.3))
+    assert goal.end_x == pytest.approx(2.3) and goal.outcome == "success"
+    assert (
+        "localisation: 1 jump(s) > 0.1 m in map; distances are measured in odom" in result["notes"]
+    )
+
+
+def test_wrong_topic_type_is_a_clear_error(tmp_path, store, msgs, capsys):
+    """Item 4: the old tool gave a traceback."""
+    bag = write_bag(tmp_path / "drive.bag", store, straight_drive(msgs))
+    assert bag_eval.main([str(bag), "--odom", "/cmd_vel"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"bag_eval: error: {bag}: topic /cmd_vel has type geometry_msgs/Twist, expected "
+        "nav_msgs/Odometry (is --odom /cmd_vel the right topic? `--list` shows every topic "
+        "with its type)\n"
+    )
+    assert bag_eval.main([str(bag), "--goal-topic", "/odom"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "topic /odom has type nav_msgs/Odometry, expected move_base_msgs/MoveBaseActionGoal or "
+        "geometry_msgs/PoseStamped (is --goal-topic /odom" in err
+    )
+
+
+def test_missing_inputs_are_na_with_the_reason(tmp_path, store, msgs, capsys):
+    """Item 4: without cmd_vel and scan the old tool printed safety stops 0, collisions 0."""
+    messages = [m for m in straight_drive(msgs) if m[0] not in ("/cmd_vel", "/scan")]
+    bag = write_bag(tmp_path / "bare.bag", store, messages)
+    (goal,) = evaluate(bag)["windows"]
+    for key in ("mean_abs_dw_per_s", "safety_stops", "min_clearance_m", "near_misses",
+                "collisions"):  # fmt: skip
+        assert math.isnan(getattr(goal, key)), key
+    assert goal.na["safety_stops"] == "no /cmd_vel in the bag (--cmd-vel)"
+    assert goal.na["min_clearance_m"] == "no /scan in the bag (--scan)"
+    assert goal.na["collisions"] == "no /sim/collision in the bag and no /scan in the bag (--scan)"
+    assert goal.status == "SUCCEEDED (collisions not measured)"
+    assert goal.path_length_m == pytest.approx(2.0)  # what can be measured still is
+    assert bag_eval.main([str(bag)]) == 0
+    table = capsys.readouterr().out
+    row = next(line for line in table.splitlines() if line.startswith("safety stops"))
+    assert row.split()[-1] == "n/a"
+    assert "collisions (bare.bag): n/a, no /sim/collision in the bag and no /scan" in table
+
+
+def test_named_topic_that_is_absent_is_an_error(tmp_path, store, msgs, capsys):
+    """Item 4: the README's own `--cmd-vel /cmd_vel_mux/input/navi` was silently ignored."""
+    bag = write_bag(tmp_path / "drive.bag", store, straight_drive(msgs))
+    assert bag_eval.main([str(bag), "--cmd-vel", "/cmd_vel_mux/input/navi"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "topic /cmd_vel_mux/input/navi (velocity commands, from --cmd-vel) is not in the bag; "
+        "its topics are:\n  /cmd_vel (geometry_msgs/Twist)\n" in err
+    )
+
+
+def test_goal_topic_without_goals_falls_back_to_segments(tmp_path, store, msgs):
+    """Item 4: a goal topic with no goal in it gave an empty table with rc 0."""
+    empty = [("/move_base_simple/goal", "geometry_msgs/msg/PoseStamped")]
+    bag = write_bag(tmp_path / "empty.bag", store, teleop_drive(msgs), empty=empty)
+    result = evaluate(bag, goal="/move_base_simple/goal")
+    (seg,) = result["windows"]
+    assert seg.kind == "segment" and seg.path_length_m == pytest.approx(1.2)
+    assert (
+        "no goals (/move_base_simple/goal has no goal messages): the whole bag is one segment "
+        "(see --segments)" in result["notes"]
+    )
+
+
+def test_list_prints_topics_rates_and_the_flags_to_use(tmp_path, store, msgs, capsys):
+    bag = write_bag(tmp_path / "robot.bag", store,
+                    teleop_drive(msgs, odom="/wheel_odom", scan="/base_scan"))  # fmt: skip
+    assert bag_eval.main([str(bag), "--list"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    odom = next(line for line in out if line.strip().startswith("/wheel_odom"))
+    assert odom.split()[1:] == ["nav_msgs/Odometry", "101", "10.0", "Hz"]
+    scan = next(line for line in out if line.strip().startswith("/base_scan"))
+    assert scan.split()[1:] == ["sensor_msgs/LaserScan", "51", "5.0", "Hz"]
+    assert "  no goal topic: each bag is evaluated as segments (--segments)" in out
+    assert out[-1] == "suggested: bag_eval robot.bag --odom /wheel_odom --scan /base_scan"
+
+
+def test_footprint_radius_is_not_the_collision_distance(tmp_path, store, msgs):
+    """Item 5: one 0.15 m return while driving, judged with two settings."""
+    messages = [m for m in straight_drive(msgs) if not (m[0] == "/scan" and m[1] == 2.0)]
+    messages.append(("/scan", 2.0, msgs.scan(2.0, [1.0] * 9 + [0.15] + [1.0] * 9)))
+    bag = write_bag(tmp_path / "close.bag", store, messages)
+    (default,) = evaluate(bag)["windows"]  # collision distance = footprint radius 0.2
+    assert (default.collisions, default.near_misses, default.outcome) == (1, 0, "collision")
+    cfg = bag_eval.EvalConfig(footprint_radius=0.3, collision_distance=0.1)
+    (wide,) = evaluate(bag, cfg)["windows"]
+    assert (wide.collisions, wide.near_misses, wide.outcome) == (0, 1, "success")
+    args = bag_eval.build_parser().parse_args(
+        [str(bag), "--footprint-radius", "0.3", "--collision-distance", "0.1"]
+    )
+    parsed = bag_eval.eval_config(args)
+    assert (parsed.footprint_radius, parsed.hit_distance()) == (0.3, 0.1)
+    planner = bag_eval.make_core(None, parsed.footprint_radius, 0.2, "dwa")
+    assert planner.safety.cfg.footprint_radius == 0.3
+
+
+def test_dw_per_second_does_not_depend_on_the_command_rate(tmp_path, store, msgs):
+    """Item 7: a square wave of +-0.1 rad/s (1 s halves) sent at 5 Hz and at 20 Hz."""
+    values = []
+    for rate in (5, 20):
+        messages = [m for m in straight_drive(msgs) if m[0] != "/cmd_vel"]
+        for k in range(4 * rate + 1):
+            t = k / rate
+            w = 0.1 if math.floor(t + 1e-9) % 2 == 0 else -0.1
+            messages.append(("/cmd_vel", t, msgs.twist(0.5, w if t < 4.0 - 1e-9 else -0.1)))
+        (goal,) = evaluate(write_bag(tmp_path / f"r{rate}.bag", store, messages))["windows"]
+        values.append(goal.mean_abs_dw_per_s)
+    assert values == pytest.approx([3 * 0.2 / 4.0] * 2)
+
+
+def test_report_folder_has_a_png_per_window_and_a_markdown_page(tmp_path, store, msgs, capsys):
+    """Item 6: summary.md beside the CSV and JSON, one multi-panel PNG per segment/goal."""
+    bag = write_bag(tmp_path / "teleop.bag", store, teleop_drive(msgs))
+    out = tmp_path / "report"
+    assert bag_eval.main([str(bag), "--report", str(out), "--segments", "0:5,5:10"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "metrics.json", "overview.png", "summary.md", "teleop_segment0.png",
+        "teleop_segment1.png", "windows.csv",
+    ]  # fmt: skip
+    width, height = png_size(out / "teleop_segment0.png")
+    assert width > 900 and height > 600
+    page = (out / "summary.md").read_text()
+    assert "| distance (m, odom) | 1.20 |" in page
+    assert "| safety stops | n/a |" in page
+    assert "- segment 0: near-miss at 3.00 s, (0.40, 0.00), clearance 0.250 m" in page
+    assert "- segment 1: contact at rest at 6.00 s, (0.80, 0.00), clearance 0.100 m" in page
+    assert "![teleop_segment1.png](teleop_segment1.png)" in page
+    rows = list(csv.DictReader((out / "windows.csv").open()))
+    assert [r["path_length_m"] for r in rows] == [str(0.8), str(0.4)] or [
+        float(r["path_length_m"]) for r in rows
+    ] == pytest.approx([0.8, 0.4])
+    assert rows[0]["safety_stops"] == "n/a"
+    report = json.loads((out / "metrics.json").read_text())
+    assert report["bags"][0]["windows"][0]["na"]["safety_stops"].startswith("no goal")
+
+
+def test_overview_gives_each_frame_its_own_panel(tmp_path, store, msgs):
+    """Item 6 (8 of the issue): two bags in different frames never share axes."""
+    teleop = evaluate(write_bag(tmp_path / "t.bag", store, teleop_drive(msgs)))
+    drive = evaluate(write_bag(tmp_path / "d.bag", store, straight_drive(msgs)))
+    assert (teleop["frame"], drive["frame"]) == ("odom", "map")
+    bag_eval.plot_png(tmp_path / "one.png", {"t": teleop})
+    bag_eval.plot_png(tmp_path / "two.png", {"t": teleop, "d": drive})
+    assert png_size(tmp_path / "two.png")[0] > 1.8 * png_size(tmp_path / "one.png")[0]
+
+
+# --------------------------------------------------------------------------- replay
+
+
+def replay_bag(msgs, offset: float = 0.0):
+    """The straight drive with a free local costmap that turns lethal everywhere at 2.1 s;
+    `offset`: the robot's stamps (odometry, costmap) this far ahead of record time."""
     free = np.zeros((60, 60), dtype=np.int8)
-    messages = [m for m in straight_drive(msgs) if m[0] != "/move_base/result"]
-    messages.append(("/move_base/local_costmap/costmap", 0.0, msgs.grid(0.0, free, 0.1,
+    messages = [m for m in straight_drive(msgs, offset=offset) if m[0] != "/move_base/result"]
+    messages.append(("/move_base/local_costmap/costmap", 0.0, msgs.grid(offset, free, 0.1,
                      (-2.0, -3.0), "odom")))  # fmt: skip
-    # Lethal everywhere from 2.1 s on: every motion touches it, the stop zone must stop.
     for k in range(40):
         t = 0.1 * k
         patch = np.full((60, 60), 100 if t > 2.05 else 0, dtype=np.int8)
         messages.append(
-            ("/move_base/local_costmap/costmap_updates", t, msgs.update(t, 0, 0, patch))
+            ("/move_base/local_costmap/costmap_updates", t, msgs.update(t + offset, 0, 0, patch))
         )
+    return messages
+
+
+def replay_rows(bag: Path, planner=None, cfg=None):
+    cfg = cfg or bag_eval.EvalConfig()
     names = bag_eval.TopicConfig()
-    data = bag_eval.read_bag(
-        write_bag(tmp_path / "r.bag", store, messages), names, replay_inputs=True
-    )
-    core = bag_eval.make_core(str(MODEL), 0.2, 0.2)
-    rows = bag_eval.replay(core, data, names)
+    data = bag_eval.read_bag(bag, names, replay_inputs=True)
+    result = bag_eval.evaluate(data, names, cfg)
+    ctx = result["context"]
+    spans, _ = bag_eval.windows(data, ctx.traj, ctx.tree, cfg)
+    return bag_eval.replay(planner or bag_eval.make_core(str(MODEL), 0.2, 0.2), ctx, spans)
+
+
+def test_replay_follows_costmap_updates(tmp_path, store, msgs):
+    rows = replay_rows(write_bag(tmp_path / "r.bag", store, replay_bag(msgs)))
     assert len(rows) == 20  # the recorded commands in the goal window (it ends at 4.0 s)
     early = [r for r in rows if r["t"] < 2.0]
     late = [r for r in rows if r["t"] > 2.2]
@@ -475,10 +870,44 @@ def test_replay_follows_costmap_updates(tmp_path, store, msgs):
     assert 0.0 <= summary["stop_go_agreement"] <= 1.0
 
 
+def test_replay_aligns_a_clock_offset(tmp_path, store, msgs):
+    """Item 2 (replay): with the robot 22 s ahead the old replay stopped at every step."""
+    plain = replay_rows(write_bag(tmp_path / "a.bag", store, replay_bag(msgs)))
+    ahead_bag = write_bag(tmp_path / "b.bag", store, replay_bag(msgs, offset=22.0))
+    ahead = replay_rows(ahead_bag)
+    key = [(r["t"], r["our_v"], r["our_w"], r["safety_stop"]) for r in plain]
+    assert [(r["t"], r["our_v"], r["our_w"], r["safety_stop"]) for r in ahead] == key
+    # Without the alignment (what the old tool did) every step is a stop.
+    unaligned = replay_rows(ahead_bag, cfg=bag_eval.EvalConfig(clock_tolerance=100.0))
+    assert all(r["safety_stop"] for r in unaligned)
+
+
+def test_replay_through_another_planner(tmp_path, store, msgs, capsys):
+    bag = write_bag(tmp_path / "r.bag", store, replay_bag(msgs))
+    steps = tmp_path / "steps.csv"
+    assert bag_eval.main([str(bag), "--replay-planner", "dwa", "--replay-csv", str(steps)]) == 0
+    assert "replay steps" in capsys.readouterr().out
+    rows = list(csv.DictReader(steps.open()))
+    assert len(rows) == 20
+    late = [r for r in rows if float(r["t"]) > 2.2]
+    assert late and all(r["safety_stop"] == "True" for r in late)
+
+
 def test_replay_needs_the_costmap(tmp_path, store, msgs, capsys):
     bag = write_bag(tmp_path / "nocm.bag", store, straight_drive(msgs))
     assert bag_eval.main([str(bag), "--replay", str(MODEL)]) == 2
     assert "topic /move_base/local_costmap/costmap" in capsys.readouterr().err
+
+
+def test_module_and_rosrun_entry_points(tmp_path, store, msgs):
+    bag = write_bag(tmp_path / "teleop.bag", store, teleop_drive(msgs))
+    for cmd in (
+        [sys.executable, "-m", "drl_local_planner.bag_eval"],
+        [sys.executable, str(REPO / "drl_local_planner/scripts/bag_eval")],
+    ):
+        done = subprocess.run([*cmd, str(bag)], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr
+        assert "distance (m, odom)" in done.stdout
 
 
 # --------------------------------------------------------------------------- a real recording

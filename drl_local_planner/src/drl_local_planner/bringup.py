@@ -37,6 +37,7 @@ import yaml
 
 from box2d_sim.pose2d import quaternion_from_yaw
 from drl_local_planner.processes import ManagedProcess, ProcessGroup, free_port, wait_for_master
+from drl_local_planner.run_metrics import goal_success, path_length, summarize_goals
 
 __all__ = [
     "RECORDED_TOPICS",
@@ -195,14 +196,6 @@ def goal_yaws(start: Goal, goals: Sequence[Goal]) -> List[float]:
     return yaws
 
 
-def path_length(xy: np.ndarray) -> float:
-    """Length of the polyline through the rows of an (N, 2) array [m]; 0 for N < 2."""
-    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-    if xy.shape[0] < 2:
-        return 0.0
-    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
-
-
 def count_collision_events(times: np.ndarray, gap: float = COLLISION_GAP_S) -> int:
     """Contacts in a series of collision-message times: a new one after a pause > gap."""
     t = np.sort(np.asarray(times, dtype=float).ravel())
@@ -235,7 +228,7 @@ class GoalResult:
 
     @property
     def success(self) -> bool:
-        return self.reached and self.collisions == 0
+        return goal_success(self.reached, self.collisions, self.state == "TIMEOUT")
 
     @property
     def outcome(self) -> str:
@@ -308,22 +301,11 @@ def goal_result_from_arrays(
 
 
 def summarize(results: Sequence[GoalResult]) -> Dict[str, Any]:
-    """Totals over the goals; mean times are None where no goal qualifies."""
-    n = len(results)
-    successes = sum(r.success for r in results)
-    times = [r.time_s for r in results]
-    success_times = [r.time_s for r in results if r.success]
-    return {
-        "goals": n,
-        "successes": successes,
-        "reached": sum(r.reached for r in results),
-        "success_rate": successes / n if n else 0.0,
-        "mean_time_s": float(np.mean(times)) if times else None,
-        "mean_success_time_s": float(np.mean(success_times)) if success_times else None,
-        "total_path_m": float(sum(r.path_length_m for r in results)),
-        "collisions": int(sum(r.collisions for r in results)),
-        "timeouts": sum(r.state == "TIMEOUT" for r in results),
-    }
+    """Totals over the goals (run_metrics.summarize_goals), plus reached and timeouts."""
+    summary = summarize_goals(results)
+    summary["reached"] = sum(r.reached for r in results)
+    summary["timeouts"] = sum(r.state == "TIMEOUT" for r in results)
+    return summary
 
 
 def format_goal_line(result: GoalResult, total: int) -> str:

@@ -36,6 +36,8 @@ from typing import Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from drl_local_planner.run_metrics import path_length
+
 __all__ = [
     "PlanningError",
     "astar",
@@ -221,14 +223,6 @@ def simplify_path(
         keep.append(j)
         i = j
     return cells[keep]
-
-
-def path_length(path: np.ndarray) -> float:
-    """Sum of segment lengths of an (N, 2) path (0 for fewer than two points)."""
-    pts = np.asarray(path, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[0] < 2:
-        return 0.0
-    return float(np.hypot(*np.diff(pts, axis=0).T).sum())
 
 
 def _coarse_corridor(
