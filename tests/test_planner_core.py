@@ -1,4 +1,5 @@
-"""LocalPlannerCore and GoalMonitor: the decision of one control cycle, without ROS."""
+"""The LocalPlanner interface (D3QN, DWA, VFH, PPO behind one safety layer), GoalMonitor and
+ReplanSchedule: the decision of one control cycle, without ROS."""
 
 from __future__ import annotations
 
@@ -8,18 +9,27 @@ import numpy as np
 import pytest
 
 from drl_local_planner.actions import ActionTable
+from drl_local_planner.d3qn_planner import D3QNPlanner
+from drl_local_planner.local_planner import (
+    Decision,
+    LocalPlanner,
+    PlannerInputs,
+    SafeLocalPlanner,
+    ScanView,
+    make_local_planner,
+)
 from drl_local_planner.observation import ObservationConfig
 from drl_local_planner.planner import (
     GoalMonitor,
     GoalStatus,
-    LocalPlannerCore,
+    ReplanSchedule,
     compose,
     invert,
     straight_path,
     transform_path,
 )
 from drl_local_planner.qnetwork import ArchitectureConfig, NumpyQNetwork, QPolicy
-from drl_local_planner.safety import SafetyConfig
+from drl_local_planner.safety import SafetyConfig, SafetyLayer
 
 ACTIONS = ActionTable()
 
@@ -42,8 +52,13 @@ def one_hot(index: int) -> np.ndarray:
     return q
 
 
-def core_with(policy) -> LocalPlannerCore:
-    return LocalPlannerCore.from_parts(policy, ObservationConfig(), ACTIONS, SafetyConfig())
+def core_with(policy) -> SafeLocalPlanner:
+    planner = D3QNPlanner(policy, ACTIONS, ObservationConfig())
+    return SafeLocalPlanner(planner, SafetyLayer(SafetyConfig()))
+
+
+def cycle(core, grid, res, origin, pose, path, velocity, now, stamps, scan=None) -> Decision:
+    return core.decide(PlannerInputs(grid, res, origin, pose, velocity, path, now, stamps, scan))
 
 
 def empty_grid():
@@ -58,7 +73,7 @@ def test_greedy_action_becomes_the_command():
     core = core_with(FixedQ(one_hot(full_ahead)))
     grid, res, origin = empty_grid()
     path = straight_path((0.0, 0.0), (2.5, 0.0))
-    decision = core.decide(grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
+    decision = cycle(core, grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
     assert decision.action == full_ahead
     assert decision.command == pytest.approx((0.6, 0.0))
     assert decision.reasons == []
@@ -71,7 +86,7 @@ def test_obstacle_in_the_stop_zone_zeroes_full_speed():
     grid, res, origin = empty_grid()
     grid[28:33, 33] = 100  # 0.3-0.4 m ahead of the centre: 0.12 m swept would touch it
     path = straight_path((0.0, 0.0), (2.5, 0.0))
-    decision = core.decide(grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
+    decision = cycle(core, grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
     assert decision.policy_command == pytest.approx((0.6, 0.0))
     assert decision.command == (0.0, 0.0)
     assert decision.stopped_by_safety
@@ -82,8 +97,8 @@ def test_nan_q_values_stop_the_robot():
     q[2] = np.nan
     core = core_with(FixedQ(q))
     grid, res, origin = empty_grid()
-    decision = core.decide(
-        grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, FRESH
+    decision = cycle(
+        core, grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, FRESH
     )
     assert decision.command == (0.0, 0.0)
     assert "non-finite Q values" in decision.reasons[0]
@@ -93,8 +108,8 @@ def test_stale_costmap_stops_the_robot():
     core = core_with(FixedQ(one_hot(ACTIONS.index_of(0.4, 0.0))))
     grid, res, origin = empty_grid()
     stale = {"costmap": 9.0, "odom": 10.0, "plan": 10.0}  # costmap 1 s old (timeout 0.5 s)
-    decision = core.decide(
-        grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, stale
+    decision = cycle(
+        core, grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, stale
     )
     assert decision.command == (0.0, 0.0)
     assert any("costmap" in r for r in decision.reasons)
@@ -103,8 +118,16 @@ def test_stale_costmap_stops_the_robot():
 def test_nan_pose_is_an_observation_error_and_a_stop():
     core = core_with(FixedQ(one_hot(20)))
     grid, res, origin = empty_grid()
-    decision = core.decide(
-        grid, res, origin, (math.nan, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, FRESH
+    decision = cycle(
+        core,
+        grid,
+        res,
+        origin,
+        (math.nan, 0, 0),
+        straight_path((0, 0), (2, 0)),
+        (0, 0),
+        10.0,
+        FRESH,
     )
     assert decision.command == (0.0, 0.0)
     assert decision.reasons[0].startswith("observation:")
@@ -115,13 +138,13 @@ def test_history_resets_per_goal():
     core = core_with(policy)
     grid, res, origin = empty_grid()
     path = straight_path((0, 0), (2, 0))
-    core.decide(grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
+    cycle(core, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
     grid2 = grid.copy()
     grid2[10, 10] = 100
-    second = core.decide(grid2, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
+    second = cycle(core, grid2, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
     assert not np.array_equal(second.observation.maps[0], second.observation.maps[2])
-    core.reset()
-    third = core.decide(grid2, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
+    core.reset((2.0, 0.0), path)
+    third = cycle(core, grid2, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
     assert np.array_equal(third.observation.maps[0], third.observation.maps[2])
 
 
@@ -135,8 +158,8 @@ def test_with_the_real_network_the_command_is_an_action_of_the_table():
     numpy_model = NumpyQNetwork.from_state_dict(model.state_dict())
     core = core_with(QPolicy(numpy_model, backend="numpy"))
     grid, res, origin = empty_grid()
-    decision = core.decide(
-        grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, FRESH
+    decision = cycle(
+        core, grid, res, origin, (0, 0, 0), straight_path((0, 0), (2, 0)), (0, 0), 10.0, FRESH
     )
     assert tuple(decision.policy_command) in {tuple(a) for a in ACTIONS.as_array().tolist()}
 
@@ -160,7 +183,7 @@ def test_the_optimised_torch_policy_gives_the_same_decisions_as_the_module():
         pose = (0.1 * k, 0.02 * k, 0.1 * math.sin(k))
         stamps = {"costmap": 10.0 + 0.2 * k, "odom": 10.0 + 0.2 * k, "plan": 10.0}
         a, b = (
-            core.decide(grid, 0.1, (-3.0, -3.0), pose, path, (0.3, 0.1), 10.05 + 0.2 * k, stamps)
+            cycle(core, grid, 0.1, (-3.0, -3.0), pose, path, (0.3, 0.1), 10.05 + 0.2 * k, stamps)
             for core in cores
         )
         assert np.abs(a.q_values - b.q_values).max() < 1e-5
@@ -201,3 +224,92 @@ def test_compose_and_invert_2d_poses():
     np.testing.assert_allclose(
         compose((2.0, 0.0, math.pi / 2), (1.0, 0.0, 0.0)), (2.0, 1.0, math.pi / 2), atol=1e-12
     )
+
+
+# --- one interface, many planners -------------------------------------------------------------
+
+
+def free_scan(beams: int = 360) -> ScanView:
+    increment = math.pi / (beams - 1)
+    ranges = np.full(beams, np.inf, dtype=np.float32)
+    return ScanView(-math.pi / 2, increment, 0.05, 10.0, ranges, (0.0, 0.0, 0.0), 10.0)
+
+
+@pytest.mark.parametrize("kind", ["d3qn", "dwa", "vfh", "ppo"])
+def test_every_planner_drives_towards_a_free_goal_through_the_same_interface(kind):
+    planner = make_local_planner(kind)
+    assert isinstance(planner, SafeLocalPlanner) and isinstance(planner.planner, LocalPlanner)
+    assert planner.name == kind
+    assert planner.needs_scan == (kind in ("vfh", "ppo"))
+    grid, res, origin = empty_grid()
+    path = straight_path((0.0, 0.0), (3.0, 0.0))
+    planner.reset((3.0, 0.0), path)
+    stamps = {"costmap": 10.0, "odom": 10.0, "scan": 10.0, "plan": 10.0}
+    decision = cycle(planner, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, stamps, free_scan())
+    assert decision.reasons == []
+    v, w = decision.command
+    assert 0.0 < v <= 0.6 and abs(w) <= 0.9
+
+
+@pytest.mark.parametrize("kind", ["dwa", "vfh", "ppo"])
+def test_the_safety_layer_wraps_every_planner_the_same_way(kind):
+    planner = make_local_planner(kind)
+    grid, res, origin = empty_grid()
+    path = straight_path((0.0, 0.0), (3.0, 0.0))
+    planner.reset((3.0, 0.0), path)
+    stale = {"costmap": 9.0, "odom": 10.0, "scan": 10.0, "plan": 10.0}
+    decision = cycle(planner, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, stale, free_scan())
+    assert decision.command == (0.0, 0.0)
+    assert any("costmap is 1.000 s old" in r for r in decision.reasons)
+    # A wall right ahead: whatever the planner asks, the stop zone zeroes forward motion.
+    grid[:, 32:34] = 100
+    fresh = {"costmap": 10.0, "odom": 10.0, "scan": 10.0, "plan": 10.0}
+    decision = cycle(planner, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, fresh, free_scan())
+    if decision.policy_command is not None and decision.policy_command[0] > 0:
+        assert decision.command == (0.0, 0.0) and decision.stopped_by_safety
+
+
+def test_scan_planners_stop_without_a_scan():
+    for kind in ("vfh", "ppo"):
+        planner = make_local_planner(kind)
+        grid, res, origin = empty_grid()
+        path = straight_path((0.0, 0.0), (3.0, 0.0))
+        decision = cycle(planner, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
+        assert decision.command == (0.0, 0.0)
+        assert decision.reasons == [f"{kind}: no laser scan"]
+
+
+def test_a_planner_that_raises_stops_the_robot_and_the_limiter_ramps_from_zero():
+    class Broken(LocalPlanner):
+        name = "broken"
+
+        def decide(self, inputs):
+            raise RuntimeError("boom")
+
+    planner = SafeLocalPlanner(Broken())
+    grid, res, origin = empty_grid()
+    path = straight_path((0.0, 0.0), (3.0, 0.0))
+    planner.safety.previous = (0.6, 0.0)
+    decision = cycle(planner, grid, res, origin, (0, 0, 0), path, (0, 0), 10.0, FRESH)
+    assert decision.command == (0.0, 0.0)
+    assert decision.reasons == ["broken planner error: RuntimeError: boom"]
+    assert planner.safety.previous == (0.0, 0.0)
+
+
+def test_make_local_planner_names_what_is_wrong():
+    with pytest.raises(ValueError, match="unknown planner 'teb'; known: d3qn, dwa, vfh, ppo"):
+        make_local_planner("teb")
+    with pytest.raises(ValueError, match="planner 'dwa' takes no model"):
+        make_local_planner("dwa", model="x.pt")
+    with pytest.raises(ValueError, match=r"dwa\.sim_tim"):
+        make_local_planner("dwa", sim_tim=2.0)
+
+
+def test_replan_schedule_is_the_nodes_planner_frequency():
+    schedule = ReplanSchedule(0.5, start_time=10.0)
+    due = [t for t in np.arange(10.2, 20.01, 0.2) if schedule.due(round(float(t), 6))]
+    assert due == pytest.approx([12.0, 14.0, 16.0, 18.0, 20.0])
+    never = ReplanSchedule(0.0, start_time=0.0)
+    assert not any(never.due(t) for t in range(1000))
+    with pytest.raises(ValueError, match="planner frequency"):
+        ReplanSchedule(-1.0, 0.0)

@@ -10,21 +10,18 @@ import numpy as np
 import pytest
 import torch
 
+from drl_local_planner.local_planner import SafeLocalPlanner
+from drl_local_planner.ppo_policy import PPOPlanner, ScanHistory, ScanPolicyNet, preprocess_scan
 from training.__main__ import main as training_main
 from training.envs import InProcessNavEnv, NavEnvConfig
-from training.evaluate import main as evaluate_main
-from training.evaluate import run_episodes
+from training.evaluate import Task, run_task
 from training.ppo import (
     PPO_LOG_COLUMNS,
     PPOConfig,
     PPOConfigError,
-    PPOPolicy,
-    ScanHistory,
     ScanObsWrapper,
-    ScanPolicyNet,
     clipped_surrogate,
     compute_gae,
-    preprocess_scan,
     train_ppo,
 )
 
@@ -144,16 +141,16 @@ def test_wrapper_builds_scan_obs_and_resets_history_per_episode():
     assert not np.array_equal(new["scan"][2], obs2["scan"][2])
 
 
-def test_policy_builds_the_same_observation_as_the_wrapper():
-    net = ScanPolicyNet()
-    policy = PPOPolicy(net)
+def test_the_deployed_planner_builds_the_same_observation_as_the_training_wrapper():
+    planner = PPOPlanner(ScanPolicyNet())
     wrapped = ScanObsWrapper(InProcessNavEnv(NavEnvConfig(sim=SMALL_SIM)))
     plain = InProcessNavEnv(NavEnvConfig(sim=SMALL_SIM))
-    for seed in (1, 2):  # two episodes: the policy's history restarts at step 0
+    for seed in (1, 2):  # two episodes: the planner's history restarts at each goal
         obs, _ = wrapped.reset(seed=seed)
         plain.reset(seed=seed)
+        planner.reset(plain.task.goal, plain.path)
         for action in (24, 17, 10):
-            seen = policy.observe(plain)
+            seen = planner.observe(plain.planner_inputs())
             np.testing.assert_array_equal(seen["scan"], obs["scan"])
             np.testing.assert_allclose(seen["vector"], obs["vector"])
             obs = wrapped.step(action)[0]
@@ -171,8 +168,8 @@ def test_config_rejects_unknown_keys_and_loads_the_shipped_yaml(tmp_path, capsys
         PPOConfig.from_yaml(bad)
     assert training_main(["ppo", str(bad)]) == 2  # one line on stderr, no traceback
     assert "unknown PPO config key(s): n_step" in capsys.readouterr().err
-    with pytest.raises(SystemExit):  # the ppo baseline needs its checkpoint
-        evaluate_main(["--baselines", "ppo"])
+    with pytest.raises(ValueError, match=r"bad\.yaml: not a readable PPO checkpoint"):
+        PPOPlanner.from_checkpoint(bad)
     cfg = PPOConfig.from_yaml(CONFIG_YAML)
     assert cfg.gae_lambda == 0.95 and cfg.clip_coef == 0.2 and cfg.lr == 3e-4
 
@@ -199,9 +196,9 @@ def test_tiny_run_writes_csv_and_checkpoint_and_the_policy_drives(tmp_path):
     assert (tmp_path / "run" / "model.pt").is_file()
     assert not (tmp_path / "run" / "model.pt.tmp").exists()
 
-    policy = PPOPolicy.load(result.checkpoint)
-    for name, param in policy.net.state_dict().items():
+    planner = PPOPlanner.from_checkpoint(result.checkpoint)
+    for name, param in planner.net.state_dict().items():
         torch.testing.assert_close(param, result.net.state_dict()[name])
     env = InProcessNavEnv(NavEnvConfig(sim=SMALL_SIM, max_steps=8))
-    records = run_episodes(env, policy.act, seeds=[3])
-    assert len(records) == 1 and 1 <= records[0]["steps"] <= 8
+    record = run_task(env, SafeLocalPlanner(planner), Task(seed=3))
+    assert 1 <= record["steps"] <= 8 and record["outcome"] in ("arrived", "collision", "timeout")

@@ -113,9 +113,11 @@ class NavTask:
         self.steps = 0
         self.previous_distance = 0.0
 
-    def start(self, robot_xy, goal_xy) -> None:
+    def start(self, robot_xy, goal_xy, max_steps: Optional[int] = None) -> None:
+        """A new episode; ``max_steps`` overrides the configured limit for this one only."""
         self.goal = (float(goal_xy[0]), float(goal_xy[1]))
         self.steps = 0
+        self.episode_max_steps = self.max_steps if max_steps is None else int(max_steps)
         self.previous_distance = self.distance(robot_xy)
 
     def distance(self, robot_xy) -> float:
@@ -134,7 +136,8 @@ class NavTask:
             reward += cfg.arrival
         self.previous_distance = distance
         terminated = bool(collided or arrived)
-        truncated = bool(not terminated and self.steps >= self.max_steps)
+        limit = getattr(self, "episode_max_steps", self.max_steps)
+        truncated = bool(not terminated and self.steps >= limit)
         facts = {
             "arrived": bool(arrived and not collided),
             "collision": bool(collided),
@@ -142,6 +145,16 @@ class NavTask:
             "distance": distance,
         }
         return float(reward), terminated, truncated, facts
+
+
+def task_options(options: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """The ``options["task"]`` of a reset: a fixed ``start`` (x, y, yaw), ``goal`` (x, y) and
+    ``max_steps``, each optional (world files only; generated worlds pick their own)."""
+    task = dict((options or {}).get("task") or {})
+    unknown = sorted(set(task) - {"start", "goal", "max_steps"})
+    if unknown:
+        raise ValueError(f"reset options: unknown task key(s) {unknown} (start, goal, max_steps)")
+    return task
 
 
 def global_path(static_grid, resolution, origin, start_xy, goal_xy, robot_radius) -> np.ndarray:
@@ -180,6 +193,22 @@ class NavEnvBase(gym.Env):
         )
         self.action_space = gym.spaces.Discrete(self.actions.n_actions)
 
+    def planner_inputs(self):
+        """What a deployed local planner gets this step (``local_planner.PlannerInputs``)."""
+        raise NotImplementedError
+
+    def replan(self) -> None:
+        """Plan again from the robot's pose now, as planner_node does at ``planner_frequency``;
+        a failed plan keeps the old one (as the node does)."""
+        raise NotImplementedError
+
+    def _replanned(self, static, robot_xy, radius: float) -> None:
+        grid, resolution, origin = static
+        try:
+            self.path = plan_path(grid, resolution, origin, robot_xy, self.task.goal, radius)
+        except PlanningError:
+            return  # e.g. the robot grazes an inflated cell: the node keeps its old plan too
+
     def set_curriculum(self, params: Dict[str, Any]) -> None:
         """Scenario settings for the following resets (SimulationConfig names)."""
         unknown = sorted(set(params) - set(CURRICULUM_KEYS))
@@ -208,6 +237,7 @@ class InProcessNavEnv(NavEnvBase):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(0, 2**31 - 1))
         params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        task = task_options(options)
         episode = self.sim.reset(
             seed=episode_seed,
             num_static=params.get("num_static_obstacles"),
@@ -215,20 +245,16 @@ class InProcessNavEnv(NavEnvBase):
             min_goal_distance=params.get("min_goal_distance"),
             max_goal_distance=params.get("max_goal_distance"),
             arena_size=params.get("arena_size"),
+            start=task.get("start"),
+            goal=task.get("goal"),
         )
         self.costmap = LocalCostmap(self.costmap_cfg)
         self.builder.reset()
         grid, origin = self.sim.rasterize(self.cfg.plan_resolution)
+        self._static = (grid.astype(np.int8), self.cfg.plan_resolution, origin)
         pose = self.sim.robot_pose()
-        self.path = global_path(
-            grid.astype(np.int8),
-            self.cfg.plan_resolution,
-            origin,
-            pose[:2],
-            episode.goal,
-            self.sim.footprint_radius(),
-        )
-        self.task.start(pose[:2], episode.goal)
+        self.path = global_path(*self._static, pose[:2], episode.goal, self.sim.footprint_radius())
+        self.task.start(pose[:2], episode.goal, task.get("max_steps"))
         observation = self._observe(self.sim.last_report, pose)
         info = {
             "episode_seed": episode_seed,
@@ -281,6 +307,29 @@ class InProcessNavEnv(NavEnvBase):
             facts, pose=pose, goal=self.task.goal, hit=sorted({c.hit for c in report.collisions})
         )
         return obs_dict(observation), reward, terminated, truncated, info
+
+    def planner_inputs(self):
+        from drl_local_planner.local_planner import PlannerInputs
+
+        # The costmap frame is the world frame here (the sim's map -> odom is the identity);
+        # every input is as fresh as the step, as in the lock-step ROS graph. The time goes
+        # through whole nanoseconds, as a ROS stamp does, so that the goal monitor's patience
+        # test flips at the same step on both transports.
+        now = round(self.sim.time * 1e9) * 1e-9
+        return PlannerInputs(
+            grid=self.costmap.occupancy(),
+            resolution=self.costmap.resolution,
+            origin=self.costmap.origin,
+            robot_pose=self.robot_pose(),
+            velocity=self.robot_velocity(),
+            plan=self.path,
+            now=now,
+            stamps={"costmap": now, "odom": now, "scan": now},
+            scan=self.last_scan(),
+        )
+
+    def replan(self) -> None:
+        self._replanned(self._static, self.sim.robot_pose()[:2], self.sim.footprint_radius())
 
     # Classical baselines read the robot state, the raw sensors and the costmap.
     def robot_pose(self) -> Tuple[float, float, float]:

@@ -1,25 +1,35 @@
-"""`python -m training.evaluate MODEL [--episodes N] [--seed S] ...`: the paper's test protocol.
+"""`python -m training.evaluate [MODEL ...] [--planners d3qn,dwa,vfh,ppo] [--suite FILE] ...`
 
-Test sets (seeded, the same for every method):
-- `static`: 12 static obstacles, goals 2-6 m away (the paper: 10 worlds x 12 obstacles x
-  200 tasks; here every task is its own generated world, seeds S .. S+N-1, so N = 2000
-  matches the paper's count);
-- `moving`: the same with 4 people walking among the obstacles.
+Scores what the robot runs. Every planner is built by planner_node's own code
+(`planner_config.build_planner` over `PlannerNodeConfig`'s defaults): the `LocalPlanner`
+wrapped in the safety layer, the node's goal bookkeeping (`controller_patience`,
+`goal_timeout`: a goal without progress is *aborted*, as the node aborts it), and replanning
+at the node's `planner_frequency`. So a row of this table is a row of the node.
+`--no-safety` is a labelled ablation: the planner's own command, unfiltered.
 
-Methods: each MODEL (greedy D3QN, any checkpoint; several at once with `--names a,b` to name
-their rows, e.g. a model trained with noise beside one trained without), `vfh` and `dwa`
-(training.baselines), `ppo` (greedy PPO scan policy, training.ppo; `--baselines ...,ppo
---ppo-model PATH`).
-Metrics (the paper's four, plus two): E_r (mean episode return), success rate, reach steps
-(mean steps of successful episodes), mean |delta w| per step (rad/s), collision rate,
-timeout rate. `--noise 0,0.1,0.2,0.3` adds the laser-noise sweep (Fig. 6) and a PNG.
+Tasks:
+- the generated test sets (`--sets static,moving`; seeds `--seed` .. `--seed + --episodes - 1`):
+  `static`: 12 static obstacles, goals 2-6 m away (the paper's count is 10 worlds x 12
+  obstacles x 200 tasks; here every task is its own world, so 2000 seeds match it); `moving`:
+  the same with 4 people walking among them;
+- or a task suite (`--suite FILE`, YAML, see `load_suite`): fixed worlds with a fixed start and
+  goal, e.g. `training/suites/*.yaml`; generated sets can be written as suites too.
+
+Test seeds: TEST_SEED (1,000,000) on. They are never used for training, validation or model
+selection: validation uses the trainer's `eval_seed` (50,000 on) and training draws its worlds
+from seeds 0.. . The old range 100,000+ fed a selection decision and is retired.
+
+Per task: outcome (arrived / collision / timeout / aborted), steps, sim time, path length,
+mean |delta w| per step, safety stops (cycles whose command the safety layer zeroed), the
+return, and, with a suite's `ref_length`, the time-normalised score
+`success * OT / clip(T, 2 OT, 8 OT)`, OT = ref_length / 2.0 m/s. Then one row per planner and
+set: E_r (mean return), success, reach steps, |dw|, collision, timeout and abort rates.
+`--json OUT` writes the rows, every task's record, the command and the git commit.
 
 Transports (`--transport`): `inprocess` (default) steps the simulator and costmap cores in
-this process (training.envs.InProcessNavEnv); `ros` runs every method through the ROS graph
-(training.ros_env.RosBridgeNavEnv: a lock-step sim_node and a costmap_node per test set,
-started here, on the master given by `--master-uri` or on a private rosmaster started and
-stopped here). Same seeds, same tasks; every node stops on exit and on Ctrl-C. Needs the
-catkin workspace sourced (`source catkin_ws/devel/setup.bash`).
+this process; `ros` drives the same tasks through the ROS graph (a lock-step sim_node and a
+costmap_node per world, on `--master-uri` or a private master). Same seeds, same outcomes.
+Needs the catkin workspace sourced for `ros` (`source catkin_ws/devel/setup.bash`).
 """
 
 from __future__ import annotations
@@ -35,14 +45,22 @@ import subprocess
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Dict, Iterator, List, Optional, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
+import yaml
 
-from training.baselines import DWAPlanner, VFHPlanner
+from drl_local_planner.local_planner import PLANNERS, LocalPlanner, SafeLocalPlanner
+from drl_local_planner.planner import GoalStatus, ReplanSchedule
+from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
 from training.envs import InProcessNavEnv, NavEnvBase, NavEnvConfig
 
 TRANSPORTS = ("inprocess", "ros")
+OUTCOMES = ("arrived", "collision", "timeout", "aborted")
+TEST_SEED = 1_000_000
+"""First test seed: never used for training, validation or selection (see the docstring)."""
+REFERENCE_SPEED = 2.0
+"""m/s in the time-normalised score's OT = ref_length / REFERENCE_SPEED (BARN's constant)."""
 
 TEST_SETS = {
     "static": {
@@ -60,6 +78,251 @@ TEST_SETS = {
 }
 
 
+class SuiteError(ValueError):
+    """A task suite file is malformed; the message names the file, the task and the key."""
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+@dataclass
+class Task:
+    """One navigation task: a seeded world, and where the robot starts and must go."""
+
+    seed: int
+    """Seeds the world (generated layout, people, sensor noise)."""
+    start: Optional[Tuple[float, float, float]] = None
+    """(x, y, yaw) in the world frame; None: the generator's (or the world file's) choice."""
+    goal: Optional[Tuple[float, float]] = None
+    max_steps: Optional[int] = None
+    """Step limit of this task; None: the env's (300)."""
+    ref_length: Optional[float] = None
+    """Reference path length [m] for the time-normalised score."""
+    name: str = ""
+
+
+@dataclass
+class TaskSet:
+    """Tasks that share one world source (so one env, one sim_node, serves them all)."""
+
+    name: str
+    sim: Dict[str, Any]
+    """SimulationConfig fields of the env (generator settings or a world file)."""
+    tasks: List[Task]
+
+
+def generated_set(name: str, first_seed: int, count: int) -> TaskSet:
+    """A generated test set (TEST_SETS) as tasks, seeds first_seed .. first_seed + count - 1."""
+    if name not in TEST_SETS:
+        raise ValueError(f"unknown test set {name!r}; known: {sorted(TEST_SETS)}")
+    tasks = [Task(seed=s, name=f"{name}#{s}") for s in range(first_seed, first_seed + count)]
+    return TaskSet(name, {"generate": True, **TEST_SETS[name]}, tasks)
+
+
+def load_suite(path: os.PathLike) -> List[TaskSet]:
+    """The task sets of a suite YAML, one per world file (in order of first appearance)::
+
+        name: office                         # optional, default the file name
+        tasks:
+          - world: worlds/office.world.yaml  # relative to the suite file
+            start: [1.0, 1.0, 0.0]           # x, y, yaw in the world frame
+            goal: [8.0, 6.5]
+            max_steps: 500                   # optional, default the env's (300)
+            ref_length: 11.4                 # optional: reference path length [m]
+            seed: 0                          # optional: people and noise (default 0)
+          - generate: static                 # a generated test set as suite entries
+            seeds: [1000000, 200]            # first seed, count
+
+    SuiteError names the file, the task index and the key of anything malformed.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise SuiteError(f"{path}: cannot read the suite: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("tasks"), list) or not data["tasks"]:
+        raise SuiteError(f"{path}: a suite is a mapping with a non-empty list `tasks`")
+    unknown = sorted(set(data) - {"name", "tasks"})
+    if unknown:
+        raise SuiteError(f"{path}: unknown key(s) {unknown} (name, tasks)")
+    suite = str(data.get("name") or path.stem)
+    sets: Dict[str, TaskSet] = {}
+    for i, entry in enumerate(data["tasks"]):
+        where = f"{path}: tasks[{i}]"
+        if not isinstance(entry, dict):
+            raise SuiteError(f"{where}: must be a mapping, got {entry!r}")
+        if "generate" in entry:
+            _take(entry, where, {"generate", "seeds"}, {"generate", "seeds"})
+            seeds = entry["seeds"]
+            if not (isinstance(seeds, list) and len(seeds) == 2 and all(_is_int(s) for s in seeds)):
+                raise SuiteError(f"{where}.seeds: must be [first, count], got {seeds!r}")
+            try:
+                generated = generated_set(str(entry["generate"]), seeds[0], seeds[1])
+            except ValueError as exc:
+                raise SuiteError(f"{where}.generate: {exc}") from None
+            key = f"{suite}/{generated.name}"
+            sets.setdefault(key, TaskSet(key, generated.sim, [])).tasks.extend(generated.tasks)
+            continue
+        _take(
+            entry,
+            where,
+            {"world", "start", "goal"},
+            {"world", "start", "goal", "max_steps", "ref_length", "seed", "name"},
+        )
+        world = (path.parent / str(entry["world"])).resolve()
+        if not world.is_file():
+            raise SuiteError(f"{where}.world: no such file {world}")
+        task = Task(
+            seed=_int(entry.get("seed", 0), f"{where}.seed", minimum=0),
+            start=tuple(_numbers(entry["start"], 3, f"{where}.start")),
+            goal=tuple(_numbers(entry["goal"], 2, f"{where}.goal")),
+            max_steps=None
+            if entry.get("max_steps") is None
+            else _int(entry["max_steps"], f"{where}.max_steps", minimum=1),
+            ref_length=None
+            if entry.get("ref_length") is None
+            else _positive(entry["ref_length"], f"{where}.ref_length"),
+            name=str(entry.get("name") or f"{world.stem}#{i}"),
+        )
+        key = f"{suite}/{world.name.split('.')[0]}"
+        sim = {"generate": False, "world_file": str(world)}
+        sets.setdefault(key, TaskSet(key, sim, [])).tasks.append(task)
+    return list(sets.values())
+
+
+def _take(entry: Dict, where: str, required: set, allowed: set) -> None:
+    missing = sorted(required - set(entry))
+    if missing:
+        raise SuiteError(f"{where}: missing key(s) {missing}")
+    unknown = sorted(set(entry) - allowed)
+    if unknown:
+        raise SuiteError(f"{where}: unknown key(s) {unknown} (allowed: {sorted(allowed)})")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _int(value: Any, where: str, minimum: int) -> int:
+    if not _is_int(value) or value < minimum:
+        raise SuiteError(f"{where}: must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _positive(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise SuiteError(f"{where}: must be a number > 0, got {value!r}")
+    return float(value)
+
+
+def _numbers(value: Any, count: int, where: str) -> List[float]:
+    ok = isinstance(value, list) and len(value) == count
+    ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    if not ok or not all(math.isfinite(v) for v in value):
+        raise SuiteError(f"{where}: must be a list of {count} finite numbers, got {value!r}")
+    return [float(v) for v in value]
+
+
+# --------------------------------------------------------------------------- one task
+
+
+def time_normalised_score(success: bool, sim_time: float, ref_length: Optional[float]):
+    """success * OT / clip(T, 2 OT, 8 OT), OT = ref_length / REFERENCE_SPEED; None without a
+    reference length."""
+    if ref_length is None:
+        return None
+    optimal = ref_length / REFERENCE_SPEED
+    return float(success) * optimal / float(np.clip(sim_time, 2 * optimal, 8 * optimal))
+
+
+def run_task(
+    env: NavEnvBase,
+    planner: SafeLocalPlanner,
+    task: Task,
+    node: Optional[PlannerNodeConfig] = None,
+    safety: bool = True,
+) -> Dict[str, Any]:
+    """One task through the deployed decision path; the per-task record.
+
+    Each cycle, as planner_node's: the goal monitor (patience, time limit), the planner's
+    decision (safety-filtered unless ``safety`` is False), the command for one control
+    period, then a replan when due.
+    """
+    node = node or PlannerNodeConfig()
+    options = {"task": {"start": task.start, "goal": task.goal, "max_steps": task.max_steps}}
+    _, info = env.reset(seed=task.seed, options=options)
+    goal = tuple(info["goal"])
+    planner.reset(goal, env.path)
+    inputs = env.planner_inputs()
+    monitor = goal_monitor(node, goal, inputs.now)
+    replan = ReplanSchedule(node.planner_frequency, inputs.now)
+    start_time = inputs.now
+    total, ws, stops, length = 0.0, [], 0, 0.0
+    outcome, stationary_collision, reason = "", False, ""
+    pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
+    while True:
+        status = monitor.update(inputs.now, inputs.robot_pose[:2])
+        if status == GoalStatus.ABORTED:
+            outcome, reason = "aborted", monitor.reason
+            break
+        if status == GoalStatus.SUCCEEDED:
+            outcome, reason = "arrived", monitor.reason
+            break
+        if safety:
+            decision = planner.decide(inputs)
+        else:
+            decision = planner.planner.decide(inputs)
+            if decision.reasons:
+                decision.command = (0.0, 0.0)
+        stops += int(decision.stopped_by_safety)
+        v, w = decision.command
+        speed = abs(float(inputs.velocity[0]))
+        _, reward, terminated, truncated, info = env.step_velocity(v, w)
+        total += reward
+        ws.append(w)
+        inputs = env.planner_inputs()
+        new_pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
+        length += float(np.hypot(*(new_pose - pose)))
+        pose = new_pose
+        if terminated or truncated:
+            outcome = "collision" if info["collision"] else "arrived" if info["arrived"] else ""
+            outcome = outcome or "timeout"
+            stationary_collision = bool(info["collision"] and speed < 0.05)
+            reason = ", ".join(info.get("hit", [])) if info["collision"] else ""
+            break
+        if replan.due(inputs.now):
+            env.replan()
+    sim_time = inputs.now - start_time
+    return {
+        "task": task.name,
+        "seed": task.seed,
+        "outcome": outcome,
+        "success": outcome == "arrived",
+        "collision": outcome == "collision",
+        "timeout": outcome == "timeout",
+        "aborted": outcome == "aborted",
+        "stationary_collision": stationary_collision,
+        "steps": len(ws),
+        "sim_time": round(sim_time, 6),
+        "path_length": length,
+        "return": total,
+        "mean_abs_delta_w": mean_abs_delta_w(ws),
+        "safety_stops": stops,
+        "score": time_normalised_score(outcome == "arrived", sim_time, task.ref_length),
+        "reason": reason,
+    }
+
+
+def mean_abs_delta_w(ws: Sequence[float]) -> float:
+    """Mean |w_t - w_(t-1)| over an episode's commands, starting from rest (the paper's)."""
+    if not len(ws):
+        return 0.0
+    return float(np.mean(np.abs(np.diff(np.concatenate([[0.0], ws])))))
+
+
+# --------------------------------------------------------------------------- table
+
+
 @dataclass
 class Metrics:
     method: str
@@ -71,123 +334,138 @@ class Metrics:
     mean_abs_delta_w: float
     collision_rate: float
     timeout_rate: float
+    aborted_rate: float = 0.0
+    stationary_collision_rate: float = 0.0
+    """Collisions in which the robot stood still (|v| < 0.05 m/s): a person walked into it."""
+    safety_stops: float = 0.0
+    """Mean zeroed cycles per task."""
+    score: Optional[float] = None
+    """Mean time-normalised score, over the tasks that have a reference length."""
     noise_std: float = 0.0
     transport: str = "inprocess"
+    safety: bool = True
 
 
 def summarize(
     method: str,
     test_set: str,
-    episodes: List[Dict[str, float]],
+    records: Sequence[Dict[str, Any]],
     noise_std: float = 0.0,
     transport: str = "inprocess",
+    safety: bool = True,
 ) -> Metrics:
-    """Pure: per-episode records -> the table row."""
-    if not episodes:
+    """Pure: per-task records -> the table row."""
+    if not records:
         raise ValueError("no episodes to summarize")
-    returns = np.array([e["return"] for e in episodes])
-    success = np.array([e["success"] for e in episodes], dtype=bool)
-    steps = np.array([e["steps"] for e in episodes])
-    dw = np.array([e["mean_abs_delta_w"] for e in episodes])
+
+    def rate(key: str) -> float:
+        return float(np.mean([bool(r[key]) for r in records]))
+
+    success = np.array([r["success"] for r in records], dtype=bool)
+    steps = np.array([r["steps"] for r in records], dtype=np.float64)
+    scores = [r["score"] for r in records if r.get("score") is not None]
     return Metrics(
         method=method,
         test_set=test_set,
-        episodes=len(episodes),
-        expected_return=float(returns.mean()),
+        episodes=len(records),
+        expected_return=float(np.mean([r["return"] for r in records])),
         success_rate=float(success.mean()),
         reach_steps=float(steps[success].mean()) if success.any() else float("nan"),
-        mean_abs_delta_w=float(dw.mean()),
-        collision_rate=float(np.mean([e["collision"] for e in episodes])),
-        timeout_rate=float(np.mean([e["timeout"] for e in episodes])),
+        mean_abs_delta_w=float(np.mean([r["mean_abs_delta_w"] for r in records])),
+        collision_rate=rate("collision"),
+        timeout_rate=rate("timeout"),
+        aborted_rate=rate("aborted") if all("aborted" in r for r in records) else 0.0,
+        stationary_collision_rate=rate("stationary_collision")
+        if all("stationary_collision" in r for r in records)
+        else 0.0,
+        safety_stops=float(np.mean([r.get("safety_stops", 0) for r in records])),
+        score=float(np.mean(scores)) if scores else None,
         noise_std=noise_std,
         transport=transport,
+        safety=safety,
     )
 
 
-def mean_abs_delta_w(ws: List[float]) -> float:
-    """Mean |w_t - w_(t-1)| over an episode's commands, starting from rest."""
-    if not ws:
-        return 0.0
-    return float(np.mean(np.abs(np.diff(np.concatenate([[0.0], ws])))))
+HEADER = (
+    f"{'method':<18}{'set':<16}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
+    f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'still':>7}{'t/out':>7}{'abort':>7}{'stops':>7}"
+    f"{'score':>7}"
+)
+
+_TRANSPORT_TITLES = {
+    "inprocess": "in-process env (training.envs.InProcessNavEnv)",
+    "ros": "ROS graph (training.ros_env.RosBridgeNavEnv: lock-step sim_node + costmap_node)",
+}
 
 
-def run_episodes(
-    env: NavEnvBase, act: Callable, seeds: List[int], progress: bool = False
-) -> List[Dict[str, float]]:
-    """`act(env, obs) -> ("action", index) | ("velocity", (v, w))` for each step."""
-    from tqdm import tqdm
+def format_title(transport: str, safety: bool = True) -> str:
+    """The line above the table naming the transport and the decision path of the rows."""
+    path = (
+        "planner + safety layer + goal monitor + replanning, as planner_node runs it"
+        if safety
+        else "ABLATION --no-safety: the planner's own command, no safety layer"
+    )
+    return f"transport: {transport} - {_TRANSPORT_TITLES[transport]}\ndecision path: {path}"
 
-    records = []
-    for seed in tqdm(seeds, disable=not progress, leave=False):
-        obs, _ = env.reset(seed=seed)
-        total, ws = 0.0, []
-        while True:
-            kind, value = act(env, obs)
-            if kind == "action":
-                v, w = env.actions.command(int(value))
-                obs, reward, term, trunc, info = env.step(int(value))
-            else:
-                v, w = value
-                obs, reward, term, trunc, info = env.step_velocity(v, w)
-            total += reward
-            ws.append(w)
-            if term or trunc:
-                break
-        records.append(
-            {
-                "return": total,
-                "success": info["arrived"],
-                "steps": len(ws),
-                "collision": info["collision"],
-                "timeout": info["timeout"],
-                "mean_abs_delta_w": mean_abs_delta_w(ws),
-                "seed": seed,
-            }
+
+def format_row(m: Metrics) -> str:
+    score = "-" if m.score is None else f"{m.score:.3f}"
+    return (
+        f"{m.method + ' ':<18}{m.test_set + ' ':<16}{m.noise_std:>6.2f}{m.episodes:>6d}"
+        f"{m.expected_return:>9.1f}{m.success_rate:>9.3f}{m.reach_steps:>7.1f}"
+        f"{m.mean_abs_delta_w:>7.3f}{m.collision_rate:>7.3f}{m.stationary_collision_rate:>7.3f}"
+        f"{m.timeout_rate:>7.3f}{m.aborted_rate:>7.3f}{m.safety_stops:>7.1f}{score:>7}"
+    )
+
+
+def json_row(m: Metrics) -> Dict:
+    """A row for --json: NaN (reach steps of a method that never arrived) becomes null."""
+    return {
+        k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(m).items()
+    }
+
+
+def format_task_table(records: Sequence[Dict[str, Any]]) -> str:
+    """One line per task (suites): outcome, steps, time, length, |dw|, stops, score."""
+    lines = [
+        f"{'task':<28}{'outcome':<11}{'steps':>6}{'time':>8}{'length':>8}"
+        f"{'|dw|':>7}{'stops':>6}{'score':>7}"
+    ]
+    for r in records:
+        score = "-" if r.get("score") is None else f"{r['score']:.3f}"
+        lines.append(
+            f"{r['task'][:27]:<28}{r['outcome']:<11}{r['steps']:>6d}{r['sim_time']:>8.1f}"
+            f"{r['path_length']:>8.2f}{r['mean_abs_delta_w']:>7.3f}{r['safety_stops']:>6d}"
+            f"{score:>7}"
         )
-    return records
+    return "\n".join(lines)
 
 
-def model_actor(model_path: str, backend: str = "torch") -> Callable:
-    from drl_local_planner.observation import Observation
-    from drl_local_planner.qnetwork import QPolicy
-
-    policy, _, _, _ = QPolicy.from_checkpoint(model_path, backend=backend)
-
-    def act(env, obs):
-        q = policy.q_values(Observation(maps=obs["maps"], vector=obs["vector"]))
-        return "action", int(np.argmax(q))
-
-    return act
-
-
-def baseline_actor(planner) -> Callable:
-    def act(env, obs):
-        return "velocity", planner.act(env)
-
-    return act
+# --------------------------------------------------------------------------- evaluation
 
 
 def make_env(
-    test_set: str,
-    noise_std: float,
+    task_set: TaskSet,
+    noise_std: float = 0.0,
     env_overrides: Optional[Dict] = None,
     transport: str = "inprocess",
     namespace: str = "/eval",
     log_dir: Optional[Path] = None,
-):
-    """The test set's env. `transport="ros"` starts its sim_node + costmap_node in `namespace`
-    on the current master (see `training.ros_env.ros_master`); close() stops them."""
-    sim = {"generate": True, **TEST_SETS[test_set]}
+) -> NavEnvBase:
+    """The env of a task set. `transport="ros"` starts its sim_node + costmap_node in
+    `namespace` on the current master (see `training.ros_env.ros_master`); close() stops them."""
+    if transport not in TRANSPORTS:
+        raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
+    overrides = dict(env_overrides or {})
+    sim = {**dict(overrides.pop("sim", None) or {}), **task_set.sim}
     if noise_std > 0:
         sim["lidar_noise_std"] = noise_std
-    cfg = NavEnvConfig.from_dict({**(env_overrides or {}), "sim": sim})
+    cfg = NavEnvConfig.from_dict({**overrides, "sim": sim})
     if transport == "inprocess":
         return InProcessNavEnv(cfg)
-    if transport == "ros":
-        from training.ros_env import RosBridgeNavEnv
+    from training.ros_env import RosBridgeNavEnv
 
-        return RosBridgeNavEnv(namespace, cfg, start_world=True, log_dir=log_dir)
-    raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
+    return RosBridgeNavEnv(namespace, cfg, start_world=True, log_dir=log_dir)
 
 
 @contextlib.contextmanager
@@ -206,78 +484,75 @@ def _transport_context(
 
 
 def evaluate(
-    methods: Dict[str, Callable],
-    test_sets: List[str],
-    episodes: int,
-    seed: int,
-    noise_levels: List[float],
+    planners: Dict[str, LocalPlanner],
+    task_sets: Sequence[TaskSet],
+    noise_levels: Sequence[float] = (0.0,),
     progress: bool = True,
     transport: str = "inprocess",
     master_uri: Optional[str] = None,
     log_dir: Optional[Path] = None,
-    records: Optional[Dict[Tuple[str, str, float], List[Dict[str, float]]]] = None,
+    records: Optional[Dict[Tuple[str, str, float], List[Dict[str, Any]]]] = None,
+    safety: bool = True,
+    env_overrides: Optional[Dict[str, Any]] = None,
 ) -> List[Metrics]:
-    """Every method on the same seeded tasks of every test set and noise level.
+    """Every planner on the same tasks of every task set and noise level.
 
-    `transport="ros"`: through the ROS graph, on the master at `master_uri` or on a private
-    one started and stopped here; each (test set, noise) gets its own sim_node and
-    costmap_node, stopped when it is done, on errors and on Ctrl-C. `records`, if given,
-    receives each row's per-episode records under (method, test set, noise), in seed order,
-    for paired per-task comparisons.
+    `planners`: name -> a safety-wrapped planner (`planner_config.build_planner`). `records`,
+    if given, receives the per-task records of each row under (name, set, noise), in task
+    order. `transport="ros"`: through the ROS graph, on the master at `master_uri` or on a
+    private one; each (set, noise) gets its own nodes, stopped when done, on errors and on
+    Ctrl-C.
     """
+    from tqdm import tqdm
+
     if transport not in TRANSPORTS:
         raise ValueError(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
     rows = []
-    seeds = list(range(seed, seed + episodes))
     with _transport_context(transport, master_uri, log_dir, progress):
-        for test_set in test_sets:
+        for k, task_set in enumerate(task_sets):
             for i, noise in enumerate(noise_levels):
                 # A namespace of its own per world, so that a given master may hold others.
-                namespace = f"/eval_{os.getpid()}_{test_set}_{i}"
-                env = make_env(test_set, noise, None, transport, namespace, log_dir)
+                namespace = f"/eval_{os.getpid()}_{k}_{i}"
+                env = make_env(task_set, noise, env_overrides, transport, namespace, log_dir)
                 try:
-                    for name, act in methods.items():
-                        episode_records = run_episodes(env, act, seeds, progress)
+                    for name, planner in planners.items():
+                        tasks = tqdm(task_set.tasks, disable=not progress, leave=False)
+                        task_records = [run_task(env, planner, t, safety=safety) for t in tasks]
                         if records is not None:
-                            records[(name, test_set, noise)] = episode_records
-                        rows.append(summarize(name, test_set, episode_records, noise, transport))
+                            records[(name, task_set.name, noise)] = task_records
+                        row = summarize(name, task_set.name, task_records, noise, transport, safety)
+                        rows.append(row)
                         if progress:
-                            print(format_row(rows[-1]), flush=True)
+                            print(format_row(row), flush=True)
                 finally:
                     env.close()
     return rows
 
 
-HEADER = (
-    f"{'method':<18}{'set':<8}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
-    f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'t/out':>7}"
-)
+class _BatchedQ:
+    """``q_values(Observation)`` over a batch Q function ``(maps[B], vector[B]) -> (B, A)``."""
 
-_TRANSPORT_TITLES = {
-    "inprocess": "in-process env (training.envs.InProcessNavEnv)",
-    "ros": "ROS graph (training.ros_env.RosBridgeNavEnv: lock-step sim_node + costmap_node)",
-}
+    def __init__(self, batch_q) -> None:
+        self.batch_q = batch_q
 
-
-def format_title(transport: str) -> str:
-    """The line above the table naming the transport the rows were measured through."""
-    return f"transport: {transport} - {_TRANSPORT_TITLES[transport]}"
+    def q_values(self, observation) -> np.ndarray:
+        return np.asarray(self.batch_q(observation.maps[None], observation.vector[None]))[0]
 
 
-def format_row(m: Metrics) -> str:
-    return (
-        f"{m.method + ' ':<18}{m.test_set:<8}{m.noise_std:>6.2f}{m.episodes:>6d}"
-        f"{m.expected_return:>9.1f}{m.success_rate:>9.3f}{m.reach_steps:>7.1f}"
-        f"{m.mean_abs_delta_w:>7.3f}{m.collision_rate:>7.3f}{m.timeout_rate:>7.3f}"
-    )
+def network_planner(batch_q, obs_cfg=None, node: Optional[PlannerNodeConfig] = None):
+    """A network being trained as the node would deploy it: D3QN planner + the node's safety
+    layer. ``batch_q(maps, vector) -> (B, n_actions)`` (the trainer's ``agent.q_values``)."""
+    from drl_local_planner.actions import ActionTable
+    from drl_local_planner.d3qn_planner import D3QNPlanner
+    from drl_local_planner.planner_config import safety_config
+    from drl_local_planner.safety import SafetyLayer
+
+    node = node or PlannerNodeConfig()
+    planner = D3QNPlanner(_BatchedQ(batch_q), ActionTable(), obs_cfg)
+    return SafeLocalPlanner(planner, SafetyLayer(safety_config(node)))
 
 
-def json_row(m: Metrics) -> Dict:
-    """A row for --json: a metric without episodes to average (reach steps of a method that
-    never arrived) is null, not the NaN that strict JSON readers refuse."""
-    return {
-        k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(m).items()
-    }
+# --------------------------------------------------------------------------- plots
 
 
 def plot_noise(rows: List[Metrics], path: Path) -> None:
@@ -309,7 +584,10 @@ def plot_noise(rows: List[Metrics], path: Path) -> None:
     plt.close(fig)
 
 
-def model_names(models: List[str], names: Optional[str], baselines: List[str]):
+# --------------------------------------------------------------------------- command line
+
+
+def model_names(models: List[str], names: Optional[str], others: List[str]):
     """The table names of the MODELs, or a string that says what is wrong with --names."""
     if names is None:
         return ["d3qn"] if len(models) == 1 else [f"d3qn_{i + 1}" for i in range(len(models))]
@@ -318,11 +596,11 @@ def model_names(models: List[str], names: Optional[str], baselines: List[str]):
         return f"--names gives {len(given)} name(s) for {len(models)} MODEL(s)"
     if any(not n or any(c.isspace() for c in n) for n in given):
         return f"--names: every name must be non-empty and without spaces, got {names!r}"
-    clash = sorted({n for n in given if given.count(n) > 1 or n in baselines})
+    clash = sorted({n for n in given if given.count(n) > 1 or n in others})
     if clash:
         return (
             f"--names: {', '.join(clash)} used twice "
-            "(names must differ from each other and from the baselines)"
+            "(names must differ from each other and from the other planners)"
         )
     return given
 
@@ -340,6 +618,25 @@ def _ros_problem() -> Optional[str]:
         if found.returncode != 0:
             return f"ROS package {package} not found: {hint}"
     return None
+
+
+def git_commit() -> Dict[str, Any]:
+    """The commit of the code that produced a record, and whether the tree was dirty."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": bool(dirty)}
 
 
 class _Terminated(BaseException):
@@ -367,6 +664,25 @@ def _terminate_as_exception() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def build_planners(
+    models: List[str], names: List[str], kinds: List[str], ppo_model: Optional[str], backend: str
+) -> Dict[str, LocalPlanner]:
+    """name -> the planner planner_node would run for it (PlannerNodeConfig defaults)."""
+    planners: Dict[str, LocalPlanner] = {}
+    for kind in kinds:
+        if kind == "d3qn" and models:
+            for name, model in zip(names, models):
+                planners[name] = build_planner(
+                    PlannerNodeConfig(planner="d3qn", model=model, backend=backend)
+                )
+            continue
+        model = ppo_model if kind == "ppo" else ""
+        planners[kind] = build_planner(
+            PlannerNodeConfig(planner=kind, model=model or "", backend=backend)
+        )
+    return planners
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m training.evaluate",
@@ -377,22 +693,28 @@ def main(argv: Optional[List[str]] = None) -> int:
         "models",
         nargs="*",
         metavar="MODEL",
-        help="D3QN checkpoint(s) to evaluate on the same tasks (omit: baselines only)",
+        help="D3QN checkpoint(s) for the d3qn rows (default: the shipped model)",
+    )
+    parser.add_argument(
+        "--planners",
+        default=",".join(PLANNERS),
+        help=f"comma list of {', '.join(PLANNERS)} (default: all)",
     )
     parser.add_argument(
         "--names",
         help="comma list of table names for the MODELs (default: d3qn for one model; "
         "d3qn_1, d3qn_2, ... for several)",
     )
-    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--suite", type=Path, help="task suite YAML (instead of --sets)")
+    parser.add_argument("--episodes", type=int, default=200, help="tasks per generated set")
     parser.add_argument(
-        "--seed", type=int, default=100_000, help="first test seed (kept apart from training seeds)"
+        "--seed",
+        type=int,
+        default=TEST_SEED,
+        help=f"first test seed (default {TEST_SEED}: never used for training or selection)",
     )
     parser.add_argument("--sets", default="static,moving")
-    parser.add_argument(
-        "--baselines", default="vfh,dwa", help="comma list of vfh, dwa, ppo; or 'none'"
-    )
-    parser.add_argument("--ppo-model", help="PPO checkpoint (training.ppo) for the ppo baseline")
+    parser.add_argument("--ppo-model", help="PPO checkpoint (default: the shipped one)")
     parser.add_argument("--noise", default="0", help="comma list of laser noise std [m]")
     parser.add_argument("--backend", default="torch", choices=["torch", "numpy"])
     parser.add_argument(
@@ -401,6 +723,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         default=1,
         help="torch threads (default 1: with other work on the cores a second thread made "
         "each forward pass 10-20x slower)",
+    )
+    parser.add_argument(
+        "--no-safety",
+        action="store_true",
+        help="ABLATION: score the planners' own commands, without the safety layer",
     )
     parser.add_argument(
         "--transport",
@@ -412,62 +739,67 @@ def main(argv: Optional[List[str]] = None) -> int:
         "--master-uri",
         help="with --transport ros: use this running ROS master (default: a private one)",
     )
-    parser.add_argument("--json", type=Path, help="write the table as JSON")
+    parser.add_argument("--tasks", action="store_true", help="print one line per task")
+    parser.add_argument("--json", type=Path, help="write rows + every task's record as JSON")
     parser.add_argument("--png", type=Path, help="noise-sweep plot (with several --noise)")
     args = parser.parse_args(argv)
-    sets = [s for s in args.sets.split(",") if s]
-    unknown = sorted(set(sets) - set(TEST_SETS))
-    if unknown:
-        parser.error(f"unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}")
-    if args.threads < 1:
-        parser.error(f"--threads must be >= 1, got {args.threads}")
-    baselines = [b for b in args.baselines.split(",") if b and b != "none"]
-    methods: Dict[str, Callable] = {}
-    names = model_names(args.models, args.names, baselines)
+
+    kinds = [k for k in args.planners.split(",") if k]
+    unknown = sorted(set(kinds) - set(PLANNERS))
+    if unknown or not kinds:
+        parser.error(f"--planners: unknown {unknown}; known: {', '.join(PLANNERS)}")
+    if args.models and "d3qn" not in kinds:
+        parser.error("MODEL given but d3qn is not in --planners")
+    names = model_names(args.models, args.names, [k for k in kinds if k != "d3qn"])
     if isinstance(names, str):
         parser.error(names)
-    if args.models or "ppo" in baselines:
-        import torch
-
-        torch.set_num_threads(args.threads)
-    for name, model in zip(names, args.models):
+    for model in args.models:
         if not Path(model).is_file():
             parser.error(f"model file not found: {model}")
-        methods[name] = model_actor(model, args.backend)
-    if args.ppo_model and "ppo" not in baselines:
-        parser.error("--ppo-model given but ppo is not in --baselines")
+    if args.ppo_model and "ppo" not in kinds:
+        parser.error("--ppo-model given but ppo is not in --planners")
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
     if args.master_uri and args.transport != "ros":
         parser.error("--master-uri is for --transport ros")
     if args.transport == "ros":
         problem = _ros_problem()
         if problem:
             parser.error(f"--transport ros: {problem}")
-    for name in baselines:
-        if name not in ("vfh", "dwa", "ppo"):
-            parser.error(f"unknown baseline {name!r} (vfh, dwa, ppo)")
-        if name == "ppo":
-            if not args.ppo_model or not Path(args.ppo_model).is_file():
-                parser.error(f"the ppo baseline needs --ppo-model FILE (got {args.ppo_model!r})")
-            from training.ppo import PPOPolicy
+    if args.suite is not None:
+        try:
+            task_sets = load_suite(args.suite)
+        except SuiteError as exc:
+            parser.error(str(exc))
+    else:
+        sets = [s for s in args.sets.split(",") if s]
+        unknown = sorted(set(sets) - set(TEST_SETS))
+        if unknown:
+            parser.error(f"unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}")
+        task_sets = [generated_set(s, args.seed, args.episodes) for s in sets]
+    if "d3qn" in kinds or "ppo" in kinds:
+        import torch
 
-            methods[name] = PPOPolicy.load(args.ppo_model).act
-        else:
-            methods[name] = baseline_actor(VFHPlanner() if name == "vfh" else DWAPlanner())
-    if not methods:
-        parser.error("nothing to evaluate: give a MODEL or baselines")
+        torch.set_num_threads(args.threads)
+    try:
+        planners = build_planners(args.models, names, kinds, args.ppo_model, args.backend)
+    except ValueError as exc:
+        parser.error(str(exc))
     noise = [float(x) for x in args.noise.split(",")]
-    print(format_title(args.transport))
+    safety = not args.no_safety
+    print(format_title(args.transport, safety))
     print(HEADER)
+    records: Dict[Tuple[str, str, float], List[Dict[str, Any]]] = {}
     try:
         with _terminate_as_exception():
             rows = evaluate(
-                methods,
-                sets,
-                args.episodes,
-                args.seed,
+                planners,
+                task_sets,
                 noise,
                 transport=args.transport,
                 master_uri=args.master_uri,
+                records=records,
+                safety=safety,
             )
     except (KeyboardInterrupt, _Terminated) as exc:
         # evaluate() has stopped every node and the master it started on its way out.
@@ -475,12 +807,26 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"evaluate: interrupted ({what}); nothing left running", file=sys.stderr)
         signum = signal.SIGINT if isinstance(exc, KeyboardInterrupt) else exc.signum
         return 128 + int(signum)
-    print("\n" + format_title(args.transport))
+    if args.tasks:
+        for (name, set_name, level), task_records in records.items():
+            print(f"\n{name} on {set_name} (noise {level:g})")
+            print(format_task_table(task_records))
+    print("\n" + format_title(args.transport, safety))
     print(HEADER)
     for row in rows:
         print(format_row(row))
     if args.json:
-        args.json.write_text(json.dumps([json_row(r) for r in rows], indent=2, allow_nan=False))
+        payload = {
+            "command": ["python", "-m", "training.evaluate", *(argv or sys.argv[1:])],
+            "code": git_commit(),
+            "rows": [json_row(r) for r in rows],
+            "tasks": [
+                {"method": name, "set": set_name, "noise_std": level, **record}
+                for (name, set_name, level), task_records in records.items()
+                for record in task_records
+            ],
+        }
+        args.json.write_text(json.dumps(payload, indent=1, allow_nan=False))
     if args.png:
         plot_noise(rows, args.png)
     return 0

@@ -3,19 +3,20 @@
 Long et al., "Towards optimally decentralized multi-robot collision avoidance via deep
 reinforcement learning" (ICRA 2018), adapted to this env. Read top to bottom:
 
-- observation (:func:`preprocess_scan`, :class:`ScanHistory`, :class:`ScanObsWrapper`):
+- observation (:class:`ScanObsWrapper`, over ``drl_local_planner.ppo_policy``'s
+  ``preprocess_scan`` and ``ScanHistory``, the very functions the robot runs):
   the last 3 scans, 360 beams min-pooled in groups of 4 to 90, misses (+inf) set to
   ``range_max``, divided by ``range_max`` (so in [0, 1]); plus the local goal in the robot
   frame (``lookahead`` metres along ``env.path``) as polar (distance, angle) and the robot's
   velocity (v, w). Observation dict: ``{"scan": float32 (3, 90) oldest..newest, "vector":
   float32 (goal distance, goal angle, v, w)}``;
-- network (:class:`ScanPolicyNet`): Conv1d(3->32, k5, s2) -> Conv1d(32->32, k3, s2), ReLU,
+- network (``ppo_policy.ScanPolicyNet``): Conv1d(3->32, k5, s2) -> Conv1d(32->32, k3, s2), ReLU,
   -> FC 256 -> concat (goal, velocity) -> FC 128 -> policy logits over the env's 28 actions
   and a value head;
 - PPO pieces, pure and tested by hand (:func:`compute_gae`, :func:`clipped_surrogate`);
 - :class:`PPOConfig` (YAML, unknown keys rejected), :func:`train_ppo` (CSV log + checkpoint);
-- :class:`PPOPolicy` (``load`` a checkpoint; ``act(env, obs)`` for
-  ``training.evaluate.run_episodes``).
+- the trained policy runs as ``drl_local_planner.ppo_policy.PPOPlanner``, the same
+  ``LocalPlanner`` interface as every other planner (planner_node ``_planner:=ppo``).
 
 Adaptations to Long et al. (who drove continuous (v, w) from a Gaussian policy, trained with
 the adaptive-KL-penalty form of PPO, separate policy and value parameters, their own reward):
@@ -46,13 +47,18 @@ import yaml
 from torch import nn
 
 from drl_local_planner.fileio import atomic_open
-from drl_local_planner.observation import local_goal
+from drl_local_planner.ppo_policy import (
+    CHECKPOINT_FORMAT,
+    ScanHistory,
+    ScanPolicyNet,
+    goal_velocity_vector,
+    preprocess_scan,
+)
 
 __all__ = [
     "PPO_LOG_COLUMNS",
     "PPOConfig",
     "PPOConfigError",
-    "PPOPolicy",
     "PPOResult",
     "ScanHistory",
     "ScanObsWrapper",
@@ -63,8 +69,6 @@ __all__ = [
     "preprocess_scan",
     "train_ppo",
 ]
-
-CHECKPOINT_FORMAT = "ppo-scan-v1"
 
 PPO_LOG_COLUMNS = [
     "step",
@@ -89,65 +93,6 @@ PPO_LOG_COLUMNS = [
 # --------------------------------------------------------------------------- observation
 
 
-def preprocess_scan(ranges: np.ndarray, range_max: float, beams: int) -> np.ndarray:
-    """float32 (beams,) in [0, 1]: non-finite -> range_max, min-pool to ``beams``, / range_max.
-
-    ``len(ranges)`` must be a multiple of ``beams`` (each output beam is the nearest return of
-    its group of neighbouring beams, so a thin obstacle is never pooled away).
-    """
-    r = np.asarray(ranges, dtype=np.float64).reshape(-1)
-    if range_max <= 0 or not math.isfinite(range_max):
-        raise ValueError(f"range_max must be finite and > 0, got {range_max}")
-    if beams < 1 or r.size % beams:
-        raise ValueError(f"{r.size} beams cannot be min-pooled to {beams}")
-    r = np.nan_to_num(r, nan=range_max, posinf=range_max, neginf=0.0)
-    r = np.clip(r, 0.0, range_max)
-    pooled = r.reshape(beams, -1).min(axis=1)
-    return (pooled / range_max).astype(np.float32)
-
-
-class ScanHistory:
-    """The last ``history`` scan frames of one episode, oldest first.
-
-    After :meth:`reset` the first frame fills the whole history ([f0, f0, f0], then
-    [f0, f0, f1], ...), as the map observation's ``ObservationBuilder`` does.
-    """
-
-    def __init__(self, history: int = 3, beams: int = 90) -> None:
-        self.history = int(history)
-        self.beams = int(beams)
-        self._frames: Deque[np.ndarray] = deque(maxlen=self.history)
-
-    def reset(self) -> None:
-        self._frames.clear()
-
-    def __len__(self) -> int:
-        return len(self._frames)
-
-    def push(self, frame: Optional[np.ndarray]) -> np.ndarray:
-        """Append ``frame`` (None: no new scan this step, repeat the newest) -> (history, beams)."""
-        if frame is None:
-            # No scan since the last step: keep the newest (nothing at all yet: free space).
-            frame = self._frames[-1] if self._frames else np.ones(self.beams, np.float32)
-        frame = np.asarray(frame, dtype=np.float32)
-        if frame.shape != (self.beams,):
-            raise ValueError(f"scan frame must have shape ({self.beams},), got {frame.shape}")
-        if not self._frames:
-            self._frames.extend([frame] * self.history)
-        else:
-            self._frames.append(frame)
-        return np.stack(self._frames, axis=0)
-
-
-def goal_velocity_vector(env: Any, lookahead: float) -> np.ndarray:
-    """float32 (goal distance, goal angle, v, w): the local goal in polar robot coordinates."""
-    from training.baselines import robot_state
-
-    pose, (v, w) = robot_state(env)  # either transport
-    gx, gy = local_goal(env.path, pose, lookahead)
-    return np.array([math.hypot(gx, gy), math.atan2(gy, gx), v, w], dtype=np.float32)
-
-
 def scan_observation(env: Any, history: ScanHistory, lookahead: float) -> Dict[str, np.ndarray]:
     """Push the env's newest scan into ``history`` and build the PPO observation."""
     reading = env.last_scan()
@@ -156,7 +101,8 @@ def scan_observation(env: Any, history: ScanHistory, lookahead: float) -> Dict[s
         if reading is None
         else preprocess_scan(reading.ranges, float(reading.range_max), history.beams)
     )
-    return {"scan": history.push(frame), "vector": goal_velocity_vector(env, lookahead)}
+    vector = goal_velocity_vector(env.path, env.robot_pose(), env.robot_velocity(), lookahead)
+    return {"scan": history.push(frame), "vector": vector}
 
 
 class ScanObsWrapper:
@@ -207,42 +153,6 @@ class ScanObsWrapper:
 
 
 # --------------------------------------------------------------------------- network
-
-
-def _layer(module: nn.Module, gain: float) -> nn.Module:
-    nn.init.orthogonal_(module.weight, gain)
-    nn.init.zeros_(module.bias)
-    return module
-
-
-class ScanPolicyNet(nn.Module):
-    """Long et al.'s 1-D conv trunk; categorical policy logits and a state value."""
-
-    def __init__(self, beams: int = 90, history: int = 3, vector: int = 4, n_actions: int = 28):
-        super().__init__()
-        self.arch = {"beams": beams, "history": history, "vector": vector, "n_actions": n_actions}
-        relu = math.sqrt(2.0)
-        self.conv = nn.Sequential(
-            _layer(nn.Conv1d(history, 32, kernel_size=5, stride=2), relu),
-            nn.ReLU(),
-            _layer(nn.Conv1d(32, 32, kernel_size=3, stride=2), relu),
-            nn.ReLU(),
-            nn.Flatten(),
-        )
-        with torch.no_grad():
-            flat = self.conv(torch.zeros(1, history, beams)).shape[1]
-        self.scan_fc = nn.Sequential(_layer(nn.Linear(flat, 256), relu), nn.ReLU())
-        self.joint_fc = nn.Sequential(_layer(nn.Linear(256 + vector, 128), relu), nn.ReLU())
-        self.policy = _layer(nn.Linear(128, n_actions), 0.01)
-        self.value = _layer(nn.Linear(128, 1), 1.0)
-
-    def forward(
-        self, scan: torch.Tensor, vector: torch.Tensor
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """(logits (B, n_actions), value (B,)) for scans (B, history, beams), vectors (B, 4)."""
-        h = self.scan_fc(self.conv(scan))
-        h = self.joint_fc(torch.cat([h, vector], dim=1))
-        return self.policy(h), self.value(h).squeeze(-1)
 
 
 # --------------------------------------------------------------------------- PPO pieces
@@ -604,59 +514,3 @@ def train_ppo(
             save_checkpoint(ckpt_path, net, cfg, {"step": step, "updates": update})
     env.close()
     return PPOResult(net, step, num_updates, n_episodes, rows, ckpt_path)
-
-
-# --------------------------------------------------------------------------- policy
-
-
-class PPOPolicy:
-    """A trained scan policy; ``act(env, obs)`` drives an ``InProcessNavEnv`` in run_episodes.
-
-    ``act`` ignores the env's map observation and builds the scan observation from
-    ``env.last_scan()``; its scan history restarts whenever the env is at an episode's first
-    step (``env.task.steps == 0``) or a different env calls it.
-    """
-
-    def __init__(
-        self,
-        net: ScanPolicyNet,
-        beams: int = 90,
-        history: int = 3,
-        lookahead: float = 2.0,
-        deterministic: bool = True,
-    ) -> None:
-        self.net = net.eval()
-        self.lookahead = float(lookahead)
-        self.deterministic = deterministic
-        self.scans = ScanHistory(history, beams)
-        self._env: Any = None
-
-    @classmethod
-    def load(cls, path: Union[str, os.PathLike], deterministic: bool = True) -> PPOPolicy:
-        data = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
-        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{os.fspath(path)}: not a PPO checkpoint ({CHECKPOINT_FORMAT})")
-        arch = data["arch"]
-        net = ScanPolicyNet(arch["beams"], arch["history"], arch["vector"], arch["n_actions"])
-        net.load_state_dict(data["state_dict"])
-        cfg = data["config"]
-        return cls(net, arch["beams"], arch["history"], cfg["lookahead"], deterministic)
-
-    def action(self, observation: Dict[str, np.ndarray]) -> int:
-        """Action index for one scan observation (greedy, or sampled if not deterministic)."""
-        scan = torch.as_tensor(observation["scan"], dtype=torch.float32)[None]
-        vector = torch.as_tensor(observation["vector"], dtype=torch.float32)[None]
-        with torch.no_grad():
-            logits, _ = self.net(scan, vector)
-        if self.deterministic:
-            return int(torch.argmax(logits, dim=1))
-        return int(torch.distributions.Categorical(logits=logits).sample())
-
-    def observe(self, env: Any) -> Dict[str, np.ndarray]:
-        if env is not self._env or env.task.steps == 0:
-            self._env = env
-            self.scans.reset()
-        return scan_observation(env, self.scans, self.lookahead)
-
-    def act(self, env: Any, obs: Any = None) -> Tuple[str, int]:
-        return "action", self.action(self.observe(env))

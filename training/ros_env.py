@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 from box2d_sim.pose2d import pose2d_from_pose, pose2d_from_transform
-from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict
+from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict, task_options
 
 __all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master"]
 
@@ -171,6 +171,20 @@ class RosWorld:
             raise RuntimeError(
                 f"{p.name} exited with code {p.returncode()}; log {p.log_path}:\n{p.log_tail()}"
             )
+
+
+def _task_request(task: Dict[str, Any]) -> Dict[str, Any]:
+    """The Reset request fields of a fixed start / goal (box2d_sim/srv/Reset.srv)."""
+    from geometry_msgs.msg import Pose2D
+
+    fields: Dict[str, Any] = {}
+    if task.get("start") is not None:
+        x, y, theta = (float(v) for v in task["start"])
+        fields.update(use_start=True, start_pose=Pose2D(x=x, y=y, theta=theta))
+    if task.get("goal") is not None:
+        x, y = (float(v) for v in task["goal"][:2])
+        fields.update(use_goal=True, goal_pose=Pose2D(x=x, y=y, theta=0.0))
+    return fields
 
 
 def _rosparam(value: Any) -> str:
@@ -356,6 +370,7 @@ class RosBridgeNavEnv(NavEnvBase):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(0, 2**31 - 1))
         params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        task = task_options(options)
         with self._map_cond:
             maps_before = len(self._maps)
         self._grids.clear()
@@ -373,6 +388,7 @@ class RosBridgeNavEnv(NavEnvBase):
             min_goal_distance=params.get("min_goal_distance", 0.0),
             max_goal_distance=params.get("max_goal_distance", 0.0),
             arena_size=params.get("arena_size", 0.0),
+            **_task_request(task),
         )
         if not answer.success:
             raise RuntimeError(f"sim reset refused: {answer.message}")
@@ -388,14 +404,13 @@ class RosBridgeNavEnv(NavEnvBase):
         # Plan from the robot's own pose (Box2D keeps float32 positions), as in-process.
         stamp_ns = answer.stamp.to_nsec()
         pose = _pose_of(self._odoms.wait(stamp_ns, self.timeout, "odometry"))
-        radius = float(self.cfg.costmap.get("robot_radius", 0.2))
-        self.path = global_path(
-            static.data, static.resolution, static.origin, pose[:2], goal, radius
-        )
+        self._radius = float(self.cfg.costmap.get("robot_radius", 0.2))
+        self._static = (static.data, static.resolution, static.origin)
+        self.path = global_path(*self._static, pose[:2], goal, self._radius)
         self.builder.reset()
         obs, _ = self._observe(stamp_ns)
         self._pose = pose
-        self.task.start(pose[:2], goal)
+        self.task.start(pose[:2], goal, task.get("max_steps"))
         info = {
             "episode_seed": episode_seed,
             "world_id": answer.world_id,
@@ -432,7 +447,29 @@ class RosBridgeNavEnv(NavEnvBase):
         info = dict(facts, pose=pose, goal=self.task.goal, hit=sorted(answer.hit))
         return obs_dict(obs), reward, terminated, truncated, info
 
-    # --- what classical baselines read (as InProcessNavEnv offers it) ------------------------
+    # --- what a deployed planner reads (as InProcessNavEnv offers it) ------------------------
+
+    def planner_inputs(self):
+        from drl_local_planner.local_planner import PlannerInputs
+
+        grid = self._grid_now
+        if grid is None or self._stamp_ns is None:
+            raise RuntimeError("no costmap yet: reset() first")
+        now = self._stamp_ns * 1e-9
+        return PlannerInputs(
+            grid=grid.data,
+            resolution=grid.resolution,
+            origin=grid.origin,
+            robot_pose=self._pose,
+            velocity=self._velocity,
+            plan=self.path,
+            now=now,
+            stamps={"costmap": grid.stamp, "odom": now, "scan": now},
+            scan=self.last_scan(),
+        )
+
+    def replan(self) -> None:
+        self._replanned(self._static, self._pose[:2], self._radius)
 
     def robot_pose(self) -> Tuple[float, float, float]:
         """The robot's pose at the current step (map frame)."""

@@ -147,6 +147,10 @@ class SimNode:
             "arena_size": req.arena_size if req.arena_size > 0 else None,
         }
         seed: Optional[int] = req.seed if req.seed >= 0 else None
+        if req.use_start:
+            overrides["start"] = (req.start_pose.x, req.start_pose.y, req.start_pose.theta)
+        if req.use_goal:
+            overrides["goal"] = (req.goal_pose.x, req.goal_pose.y)
         with self._lock:
             try:
                 episode = self.sim.reset(seed=seed, **overrides)

@@ -19,7 +19,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from box2d_sim.config import check
-from box2d_sim.errors import ConfigError
+from box2d_sim.errors import ConfigError, ScenarioError
 from box2d_sim.loaders import load_model, load_world
 from box2d_sim.plugins import DiffDrive, LaserReading, Lidar, PluginSpec
 from box2d_sim.scenario import ScenarioConfig, generate_scenario, sample_start_goal
@@ -136,12 +136,21 @@ class Simulation:
         max_goal_distance: Optional[float] = None,
         arena_size: Optional[float] = None,
         keep_file_pose: bool = False,
+        start: Optional[Tuple[float, float, float]] = None,
+        goal: Optional[Tuple[float, float]] = None,
     ) -> Episode:
         """A new world and episode; None keeps the configured value. Raises SimError.
 
         In world-file mode the start is sampled like the goal, unless `keep_file_pose`
-        (the node's first world: the robot starts where the file puts it)."""
+        (the node's first world: the robot starts where the file puts it) or `start` is
+        given; the goal is sampled unless `goal` is given. A given start or goal is checked:
+        inside the world, and (the start) with the footprint clear of static geometry. A
+        world with no random start/goal pair still loads with `keep_file_pose` (the goal is
+        then the start: a task comes later from the caller). Generated worlds choose their
+        own start and goal."""
         cfg = self.config
+        if self._world_spec is None and (start is not None or goal is not None):
+            raise ScenarioError("start/goal can be given for a world file, not a generated world")
         if seed is None:
             seed = int(self._seeds.integers(0, 2**31 - 1))
         scenario = ScenarioConfig(
@@ -167,13 +176,25 @@ class Simulation:
         else:
             world, robots = self._world_spec.build(seed)
             robot = robots[cfg.robot_name]
-            start, goal = sample_start_goal(
-                world, robot.model, scenario, world.rng, bounds=world_extent(world)
-            )
-            if keep_file_pose:
-                start = robot.pose
-            else:
-                robot.set_pose(*start)
+            extent = world_extent(world)
+            if start is not None:
+                start = _checked_start(world, robot.model, extent, start)
+            if goal is not None:
+                goal = _checked_goal(extent, goal)
+            if start is None or goal is None:
+                try:
+                    sampled_start, sampled_goal = sample_start_goal(
+                        world, robot.model, scenario, world.rng, bounds=extent
+                    )
+                except ScenarioError:
+                    if not keep_file_pose or goal is not None:
+                        raise
+                    sampled_start, sampled_goal = robot.pose, robot.pose[:2]
+                if start is None:
+                    start = robot.pose if keep_file_pose else sampled_start
+                if goal is None:
+                    goal = sampled_goal
+            robot.set_pose(*start)
             world_id = f"{os.path.basename(self._world_spec.source)}#seed={seed}"
         if hasattr(self, "world"):
             # Published time never runs backwards across episodes (a new world starts at 0):
@@ -270,6 +291,46 @@ class Simulation:
         if isinstance(footprint, CircleFootprint):
             return footprint.radius
         return self.model.bounding_radius
+
+
+def _checked_start(
+    world: World, model: RobotModel, extent, start: Tuple[float, float, float]
+) -> Tuple[float, float, float]:
+    """A task's start pose, or ScenarioError naming why the robot cannot stand there."""
+    x, y, yaw = (float(v) for v in start)
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise ScenarioError(f"start ({x}, {y}, {yaw}) is not finite")
+    _check_inside(extent, (x, y), "start")
+    radius = (
+        model.footprint.radius
+        if isinstance(model.footprint, CircleFootprint)
+        else model.bounding_radius
+    )
+    clearance = world.clearance(x, y, robots=False)
+    if clearance < radius:
+        raise ScenarioError(
+            f"start ({x:g}, {y:g}) is in collision: the nearest obstacle is {max(clearance, 0):.3f}"
+            f" m from the centre, the footprint radius is {radius:g} m"
+        )
+    return (x, y, yaw)
+
+
+def _checked_goal(extent, goal: Tuple[float, float]) -> Tuple[float, float]:
+    x, y = (float(v) for v in goal[:2])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ScenarioError(f"goal ({x}, {y}) is not finite")
+    _check_inside(extent, (x, y), "goal")
+    return (x, y)
+
+
+def _check_inside(extent, point: Tuple[float, float], what: str) -> None:
+    xmin, ymin, xmax, ymax = extent
+    x, y = point
+    if not (xmin <= x <= xmax and ymin <= y <= ymax):
+        raise ScenarioError(
+            f"{what} ({x:g}, {y:g}) is outside the world "
+            f"[{xmin:g}, {xmax:g}] x [{ymin:g}, {ymax:g}]"
+        )
 
 
 def world_extent(world: World) -> Tuple[float, float, float, float]:

@@ -1,34 +1,31 @@
-"""The local planner's decision core: inputs in hand -> one safe (v, w). No rospy, no clocks.
+"""move_base's bookkeeping around a goal, shared by planner_node and evaluation. No rospy.
 
-`LocalPlannerCore.decide` is what the planner node calls every control cycle, what offline
-bag replay calls, and what training evaluates: observation builder -> Q-network ->
-action table -> safety layer. `GoalMonitor` is the move_base-style bookkeeping around a
-goal (reached, no progress for too long, over time).
+- :class:`GoalMonitor`: goal reached, no progress for too long (``controller_patience``),
+  over time (``goal_timeout``).
+- :class:`ReplanSchedule`: when the global plan is due again (``planner_frequency``).
+- plan helpers: a straight line when there is no map, a plan moved into another frame.
 
-Frames: the grid, the robot pose and the path passed to `decide` are all in the costmap's
-frame (usually `odom`); the node transforms the global plan into it every cycle.
+The decision of each cycle is a :class:`drl_local_planner.local_planner.LocalPlanner`'s
+(``Decision`` is re-exported here for older imports).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import List, Mapping, Optional, Sequence, Tuple
+from typing import Sequence
 
 import numpy as np
 
 # SE(2) math lives in box2d_sim.pose2d (it wraps the angle); re-exported for older imports.
 from box2d_sim.pose2d import compose, invert
 from box2d_sim.pose2d import transform_points as transform_path
-from drl_local_planner.actions import ActionTable
-from drl_local_planner.observation import Observation, ObservationBuilder, ObservationError
-from drl_local_planner.safety import CostmapView, SafetyConfig, SafetyLayer
+from drl_local_planner.local_planner import Decision
 
 __all__ = [
     "Decision",
     "GoalMonitor",
     "GoalStatus",
-    "LocalPlannerCore",
+    "ReplanSchedule",
     "compose",
     "invert",
     "straight_path",
@@ -36,102 +33,8 @@ __all__ = [
 ]
 
 
-@dataclass
-class Decision:
-    """What one control cycle decided, and why."""
-
-    command: Tuple[float, float]
-    """The (v, w) to publish: the policy's action after the safety layer."""
-    action: Optional[int] = None
-    """Index into the action table, None when no action could be computed."""
-    policy_command: Optional[Tuple[float, float]] = None
-    """(v, w) the policy asked for, before the safety layer."""
-    q_values: Optional[np.ndarray] = None
-    observation: Optional[Observation] = None
-    local_goal: Optional[Tuple[float, float]] = None
-    """Local goal in the robot frame (x forward, y left)."""
-    reasons: List[str] = field(default_factory=list)
-    """Why the command was zeroed (empty when the policy's command went out)."""
-
-    @property
-    def stopped_by_safety(self) -> bool:
-        return bool(self.reasons)
-
-
-class LocalPlannerCore:
-    """Observation -> greedy action -> safety, with the observation history kept per goal."""
-
-    def __init__(
-        self, policy, action_table: ActionTable, builder: ObservationBuilder, safety: SafetyLayer
-    ) -> None:
-        self.policy = policy
-        self.actions = action_table
-        self.builder = builder
-        self.safety = safety
-
-    @classmethod
-    def from_parts(
-        cls, policy, obs_cfg, action_table: ActionTable, safety_cfg: Optional[SafetyConfig] = None
-    ) -> LocalPlannerCore:
-        return cls(policy, action_table, ObservationBuilder(obs_cfg), SafetyLayer(safety_cfg))
-
-    def reset(self) -> None:
-        """A new goal: forget the map history and the last command (for the limiter)."""
-        self.builder.reset()
-        self.safety.reset()
-
-    def stop(self, reasons: Sequence[str]) -> Decision:
-        """Zero command for a cycle skipped before the policy ran (stale or bad input)."""
-        self.safety.reset()
-        return Decision(command=(0.0, 0.0), reasons=list(reasons))
-
-    def decide(
-        self,
-        grid: np.ndarray,
-        resolution: float,
-        origin_xy: Sequence[float],
-        robot_pose: Sequence[float],
-        path: np.ndarray,
-        velocity: Sequence[float],
-        now: float,
-        stamps: Mapping[str, Optional[float]],
-    ) -> Decision:
-        try:
-            observation = self.builder.build(
-                grid, resolution, origin_xy, robot_pose, path, velocity
-            )
-        except ObservationError as err:
-            return self.stop([f"observation: {err}"])
-        q_values = np.asarray(self.policy.q_values(observation), dtype=np.float64)
-        if not np.all(np.isfinite(q_values)):
-            # NaN Q values would make argmax pick action 0 silently: stop instead.
-            decision = self.stop(["non-finite Q values from the policy"])
-            decision.q_values, decision.observation = q_values, observation
-            return decision
-        action = int(np.argmax(q_values))
-        v, w = self.actions.command(action)
-        view = CostmapView(
-            np.asarray(grid),
-            float(resolution),
-            (float(origin_xy[0]), float(origin_xy[1])),
-            tuple(float(p) for p in robot_pose),
-        )
-        command, reasons = self.safety.filter(
-            (v, w),
-            now,
-            stamps,
-            view,
-            {"observation maps": observation.maps, "observation vector": observation.vector},
-        )
-        return Decision(
-            command=command,
-            action=action,
-            policy_command=(float(v), float(w)),
-            q_values=q_values,
-            observation=observation,
-            local_goal=observation.goal,
-            reasons=reasons,
-        )
+_SLACK = 1e-6
+"""Seconds: how much a measured duration may exceed a limit before it counts as over."""
 
 
 class GoalStatus:
@@ -177,18 +80,41 @@ class GoalMonitor:
         if distance < self.best_distance - self.progress_distance or self.best_distance == math.inf:
             self.best_distance = distance
             self.last_progress = now
-        if now - self.last_progress > self.patience:
+        # Durations compared with a microsecond of slack: a difference of two float stamps
+        # lands on either side of a whole number of periods, by the stamps' magnitude.
+        if now - self.last_progress > self.patience + _SLACK:
             self.reason = (
                 f"no progress for {now - self.last_progress:.1f} s "
                 f"(patience {self.patience:g} s), {distance:.2f} m from the goal"
             )
             return GoalStatus.ABORTED
-        if now - self.start_time > self.time_limit:
+        if now - self.start_time > self.time_limit + _SLACK:
             self.reason = (
                 f"goal not reached within {self.time_limit:g} s, {distance:.2f} m from the goal"
             )
             return GoalStatus.ABORTED
         return GoalStatus.ACTIVE
+
+
+class ReplanSchedule:
+    """Replans at ``frequency`` per second of the given clock (0: once per goal, never again).
+
+    The node and the evaluation both ask :meth:`due` once per control cycle, so a figure from
+    evaluation replans exactly when the robot would.
+    """
+
+    def __init__(self, frequency: float, start_time: float) -> None:
+        if not (math.isfinite(frequency) and frequency >= 0.0):
+            raise ValueError(f"planner frequency must be finite and >= 0, got {frequency}")
+        self.period = 1.0 / frequency if frequency > 0 else math.inf
+        self.last = float(start_time)
+
+    def due(self, now: float) -> bool:
+        """True when a replan is due at ``now`` (and counts it as done)."""
+        if now - self.last >= self.period:
+            self.last = float(now)
+            return True
+        return False
 
 
 def straight_path(

@@ -1,14 +1,17 @@
-"""`rosrun drl_local_planner planner_node`: a move_base-style node driven by the DRL policy.
+"""`rosrun drl_local_planner planner_node`: a move_base-style node hosting any local planner.
 
 Thin adapter: message conversion, tf, timing and the action protocol live here; every
-decision is `LocalPlannerCore.decide` (observation -> Q-network -> safety layer).
+decision is a `LocalPlanner`'s, wrapped in the safety layer (`local_planner.SafeLocalPlanner`):
+the learned D3QN by default, or DWA, VFH or the PPO scan policy (`_planner:=dwa|vfh|ppo`),
+so a user can A/B them on their own robot through the same action server and topics.
 
 - actionlib server `move_base` (move_base_msgs/MoveBaseAction) and `move_base_simple/goal`;
   a new goal preempts the current one.
 - global plan: A* on the latched `map` (inflated by the robot radius), or an external
   nav_msgs/Path on `~plan_topic` when `~use_external_plan` is true (so the node can sit behind
   a robot's own global planner); without either, a straight line to the goal.
-- reads the local costmap (+ `_updates`) of any costmap_2d publisher, `odom` and tf.
+- reads the local costmap (+ `_updates`) of any costmap_2d publisher, `odom` and tf; the scan
+  (`~scan_topic`) too when the planner reads one (VFH, PPO).
 - publishes `cmd_vel` at `~controller_frequency`, `~global_plan`, `~local_goal`, `~markers`,
   `~observation` (the policy input as an image) and `~cycle_stats`.
 - zero twist on success, abort, preemption, shutdown, and every cycle whose inputs are stale
@@ -18,11 +21,10 @@ decision is `LocalPlannerCore.decide` (observation -> Q-network -> safety layer)
 from __future__ import annotations
 
 import math
-import os
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Dict, List, Optional, Tuple
 
 import actionlib
@@ -32,7 +34,7 @@ import tf2_ros
 from geometry_msgs.msg import Point, PoseStamped, Twist
 from move_base_msgs.msg import MoveBaseAction, MoveBaseFeedback, MoveBaseGoal, MoveBaseResult
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -40,90 +42,23 @@ from box2d_sim.config import ConfigError, load_dataclass
 from box2d_sim.pose2d import pose2d_from_transform
 from drl_local_planner import ros_grid
 from drl_local_planner.global_planner import PlanningError, plan_path
+from drl_local_planner.local_planner import (
+    PlannerInputs,
+    ScanView,
+    default_model_file,
+)
 from drl_local_planner.observation import observation_to_image
 from drl_local_planner.planner import (
     GoalMonitor,
     GoalStatus,
-    LocalPlannerCore,
+    ReplanSchedule,
     compose,
     invert,
     straight_path,
     transform_path,
 )
-from drl_local_planner.qnetwork import CheckpointError, QPolicy
-from drl_local_planner.safety import SafetyConfig
-
-_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def default_model_file() -> str:
-    return os.path.join(_PACKAGE_DIR, "models", "d3qn.pt")
-
-
-@dataclass
-class PlannerNodeConfig:
-    """Private parameters of planner_node (read once at start; unknown keys are errors)."""
-
-    model: str = ""
-    """Checkpoint (.pt, or .npz for the numpy backend); empty = the shipped model."""
-    backend: str = "torch"
-    """`torch` or `numpy` (for robots where torch does not install)."""
-    num_threads: int = 1
-    controller_frequency: float = 5.0
-    """Commands per second; the training control rate (0.2 s) by default."""
-    cycle_on_costmap: bool = True
-    """Run each control cycle as soon as a new costmap arrives (at most controller_frequency,
-    and at least once per period), so a command uses the newest map; false = a fixed timer
-    like move_base."""
-    global_frame: str = "map"
-    robot_base_frame: str = "base_link"
-    costmap_topic: str = "move_base/local_costmap/costmap"
-    use_external_plan: bool = False
-    plan_topic: str = "plan"
-    """nav_msgs/Path from an external global planner (used when use_external_plan)."""
-    planner_frequency: float = 0.5
-    """Replans per second on the static map (0 = plan once per goal)."""
-    xy_goal_tolerance: float = 0.2
-    controller_patience: float = 15.0
-    """Seconds without getting 0.1 m closer to the goal before the goal is aborted."""
-    goal_timeout: float = 300.0
-    """Seconds after which a goal is aborted whatever the progress."""
-    costmap_timeout: float = 0.5
-    odom_timeout: float = 0.5
-    transform_tolerance: float = 0.3
-    robot_radius: float = 0.2
-    max_v: float = 0.6
-    max_w: float = 0.9
-    max_acc_v: float = 3.0
-    max_acc_w: float = 9.0
-    stop_zone: bool = True
-    allow_unknown: bool = True
-    """Global planning through unknown map cells."""
-
-    def __post_init__(self) -> None:
-        if self.backend not in ("torch", "numpy"):
-            raise ConfigError(f"~backend must be 'torch' or 'numpy', got {self.backend!r}")
-        for name in (
-            "controller_frequency",
-            "xy_goal_tolerance",
-            "controller_patience",
-            "goal_timeout",
-            "costmap_timeout",
-            "odom_timeout",
-            "transform_tolerance",
-            "robot_radius",
-            "max_v",
-            "max_w",
-            "max_acc_v",
-            "max_acc_w",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"~{name} must be a finite number > 0, got {value!r}")
-        if not (math.isfinite(self.planner_frequency) and self.planner_frequency >= 0):
-            raise ConfigError(f"~planner_frequency must be >= 0, got {self.planner_frequency!r}")
-        if self.num_threads < 1:
-            raise ConfigError(f"~num_threads must be >= 1, got {self.num_threads}")
+from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
+from drl_local_planner.qnetwork import CheckpointError
 
 
 class GoalRejected(Exception):
@@ -155,32 +90,19 @@ def transform_to_pose2d(transform) -> Tuple[float, float, float]:
 class PlannerNode:
     def __init__(self, cfg: PlannerNodeConfig) -> None:
         self.cfg = cfg
-        model_path = cfg.model or default_model_file()
-        policy, obs_cfg, actions, metadata = QPolicy.from_checkpoint(
-            model_path, backend=cfg.backend, num_threads=cfg.num_threads
-        )
-        self.trained = bool(metadata.get("trained", True))
-        if not self.trained:
-            rospy.logwarn(
-                "planner_node: model %s is UNTRAINED (random weights): it will not "
-                "reach goals; this run only exercises the stack",
-                model_path,
-            )
-        rospy.set_param("~model", model_path)
-        rospy.set_param("~model_trained", self.trained)
-        period = 1.0 / cfg.controller_frequency
-        safety = SafetyConfig(
-            timeouts={"costmap": cfg.costmap_timeout, "odom": cfg.odom_timeout},
-            control_period=period,
-            max_v=cfg.max_v,
-            max_w=cfg.max_w,
-            max_acc_v=cfg.max_acc_v,
-            max_acc_w=cfg.max_acc_w,
-            footprint_radius=cfg.robot_radius,
-            stop_zone=cfg.stop_zone,
-        )
-        self.core = LocalPlannerCore.from_parts(policy, obs_cfg, actions, safety)
-        self.period = period
+        self.core = build_planner(cfg)
+        self.trained = bool(getattr(self.core.planner, "trained", True))
+        if cfg.planner in ("d3qn", "ppo"):
+            model_path = cfg.model or default_model_file(cfg.planner)
+            if not self.trained:
+                rospy.logwarn(
+                    "planner_node: model %s is UNTRAINED (random weights): it will not "
+                    "reach goals; this run only exercises the stack",
+                    model_path,
+                )
+            rospy.set_param("~model", model_path)
+            rospy.set_param("~model_trained", self.trained)
+        self.period = 1.0 / cfg.controller_frequency
 
         self._lock = threading.Lock()
         self._new_costmap = threading.Condition(self._lock)
@@ -188,6 +110,7 @@ class PlannerNode:
         self._odom: Optional[Odometry] = None
         self._static_map: Optional[ros_grid.Grid] = None
         self._external_plan: Optional[Tuple[str, np.ndarray, float]] = None
+        self._scan: Optional[LaserScan] = None
         self._throttle: Dict[str, float] = {}
 
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
@@ -228,6 +151,8 @@ class PlannerNode:
         rospy.Subscriber("map", OccupancyGrid, self._on_map, queue_size=1, buff_size=big)
         if cfg.use_external_plan:
             rospy.Subscriber(cfg.plan_topic, Path, self._on_external_plan, queue_size=1)
+        if self.core.needs_scan:
+            rospy.Subscriber(cfg.scan_topic, LaserScan, self._on_scan, queue_size=1)
 
         self.server = actionlib.SimpleActionServer(
             "move_base", MoveBaseAction, execute_cb=self._execute, auto_start=False
@@ -265,6 +190,10 @@ class PlannerNode:
     def _on_odom(self, msg: Odometry) -> None:
         with self._lock:
             self._odom = msg
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        with self._lock:
+            self._scan = msg
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         try:
@@ -377,16 +306,10 @@ class PlannerNode:
             return
         self._published_plan = None  # a new goal always gets its plan published
         self._publish_path(path)
-        self.core.reset()
+        self.core.reset(goal_xy, path)
         now = rospy.get_time()
-        monitor = GoalMonitor(
-            goal_xy,
-            now,
-            self.cfg.xy_goal_tolerance,
-            self.cfg.controller_patience,
-            self.cfg.goal_timeout,
-        )
-        last_plan = now
+        monitor = goal_monitor(self.cfg, goal_xy, now)
+        replan = ReplanSchedule(self.cfg.planner_frequency, now)
         rate = rospy.Rate(self.cfg.controller_frequency, reset=True)
         rospy.loginfo("new goal (%.2f, %.2f) in %s", goal_xy[0], goal_xy[1], self.cfg.global_frame)
         while not rospy.is_shutdown():
@@ -413,11 +336,7 @@ class PlannerNode:
                 rospy.logwarn("goal aborted: %s", monitor.reason)
                 self.server.set_aborted(result, monitor.reason)
                 return
-            if (
-                self.cfg.planner_frequency > 0
-                and now - last_plan >= 1.0 / self.cfg.planner_frequency
-            ):
-                last_plan = now
+            if replan.due(now):
                 try:
                     path = self._plan(goal_xy)
                     self._publish_path(path)
@@ -453,7 +372,7 @@ class PlannerNode:
         cfg = self.cfg
         t0 = time.perf_counter()
         with self._lock:
-            grid, odom = self._grid, self._odom
+            grid, odom, scan_msg = self._grid, self._odom, self._scan
         if grid is None or odom is None:
             missing = "costmap" if grid is None else "odom"
             self._warn("missing", f"no valid {missing} yet: zero twist")
@@ -483,16 +402,23 @@ class PlannerNode:
             self._publish_zero()
             return status, robot_global[:2]
         path_local = self._plan_in(path_global, global_to_local)
+        scan = None
+        if self.core.needs_scan:
+            scan, scan_stamp = self._scan_in(scan_msg, grid.frame_id)
+            stamps["scan"] = scan_stamp
         twist = odom.twist.twist
         decision = self.core.decide(
-            grid.data,
-            grid.resolution,
-            grid.origin,
-            robot_local,
-            path_local,
-            (twist.linear.x, twist.angular.z),
-            now,
-            stamps,
+            PlannerInputs(
+                grid=grid.data,
+                resolution=grid.resolution,
+                origin=grid.origin,
+                robot_pose=robot_local,
+                velocity=(twist.linear.x, twist.angular.z),
+                plan=path_local,
+                now=now,
+                stamps=stamps,
+                scan=scan,
+            )
         )
         command = Twist()
         command.linear.x, command.angular.z = decision.command
@@ -505,6 +431,28 @@ class PlannerNode:
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
         self._publish_debug(decision, grid.frame_id, robot_local)
         return status, robot_global[:2]
+
+    def _scan_in(self, msg: Optional[LaserScan], frame: str):
+        """(ScanView in `frame`, its stamp) or (None, None): a missing, malformed or
+        untransformable scan leaves the stamp None, which the staleness guard stops on."""
+        if msg is None:
+            return None, None
+        try:
+            reading = ros_grid.scan_from_msg(msg)
+            laser_pose, _ = self._lookup(frame, msg.header.frame_id.lstrip("/"))
+        except (ros_grid.ScanError, tf2_ros.TransformException) as err:
+            self._warn("scan", f"scan unusable: {err}: zero twist")
+            return None, None
+        view = ScanView(
+            angle_min=reading.angle_min,
+            angle_increment=reading.angle_increment,
+            range_min=reading.range_min,
+            range_max=reading.range_max,
+            ranges=reading.ranges,
+            laser_pose=laser_pose,
+            stamp=msg.header.stamp.to_sec(),
+        )
+        return view, view.stamp
 
     def _plan_in(self, path_global: np.ndarray, transform: Tuple[float, float, float]):
         """The plan in the costmap frame; the last result again for the same plan and transform."""
