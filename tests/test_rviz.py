@@ -27,7 +27,7 @@ from typing import Dict, Iterator, List, Optional, Set
 import numpy as np
 import pytest
 
-from tests.rosgraph_harness import ManagedProcess
+from drl_local_planner.processes import ManagedProcess
 from tests.test_bringup import _assert_nothing_left, _env
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -166,7 +166,7 @@ def _run_with_rviz(display: str, out: Path, log_path: Path):
     env.update(DISPLAY=display, LIBGL_ALWAYS_SOFTWARE="1")
     args = ["rosrun", "drl_local_planner", "bringup", "--rviz", "--no-bag"]
     args += ["--goals", "4.5,1.5 8,8", "--goal-timeout", "20", "--output", str(out)]
-    bringup = ManagedProcess(args, env, log_path)
+    bringup = ManagedProcess("bringup", args, env, log_path)
     try:
 
         def master_uri() -> Optional[str]:

@@ -1,9 +1,11 @@
 """Child processes in their own process groups, stopped group-wide so nothing outlives us.
 
-The roslaunch-free bringup starts the master, the nodes and the bag recorder with this. Every
-child gets its own session (process group): a terminal's Ctrl-C reaches only the parent,
-which then stops the children in the order it chooses, and stopping a group also takes down
-whatever a child forked (`rosbag record` runs the recorder binary as a grandchild).
+The one process manager of the project: the roslaunch-free bringup starts the master, the
+nodes and the bag recorder with it, the ROS training env its lock-step worlds, and the tests
+their private rosmaster and nodes (tests/rosgraph_harness.py). Every child gets its own
+session (process group): a terminal's Ctrl-C reaches only the parent, which then stops the
+children in the order it chooses, and stopping a group also takes down whatever a child
+forked (`rosbag record` runs the recorder binary as a grandchild).
 """
 
 from __future__ import annotations
@@ -37,16 +39,30 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+class _TimeoutTransport(xmlrpc.client.Transport):
+    """An XML-RPC transport whose connections give up after `timeout` seconds.
+
+    Per connection, not socket.setdefaulttimeout: that is process-wide and would also cut
+    the sockets rospy's threads open meanwhile.
+    """
+
+    def __init__(self, timeout: float) -> None:
+        super().__init__()
+        self._timeout = timeout
+
+    def make_connection(self, host):  # type: ignore[no-untyped-def]
+        connection = super().make_connection(host)
+        connection.timeout = self._timeout
+        return connection
+
+
 def master_is_up(uri: str, timeout: float = 1.0) -> bool:
-    """True when a ROS master answers getPid at `uri`."""
-    previous = socket.getdefaulttimeout()
-    socket.setdefaulttimeout(timeout)
+    """True when a ROS master answers getPid at `uri` within `timeout` seconds."""
+    proxy = xmlrpc.client.ServerProxy(uri, transport=_TimeoutTransport(timeout))
     try:
-        code, _, _ = xmlrpc.client.ServerProxy(uri).getPid("/bringup_probe")
+        code, _, _ = proxy.getPid("/master_probe")
     except (OSError, xmlrpc.client.Error):
         return False
-    finally:
-        socket.setdefaulttimeout(previous)
     return code == 1
 
 
@@ -88,6 +104,7 @@ class ManagedProcess:
         self.name = name
         self.args = list(args)
         self.log_path = log_path
+        self._stopped = False
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
         try:
@@ -114,17 +131,26 @@ class ManagedProcess:
     def returncode(self) -> Optional[int]:
         return self.popen.poll()
 
-    def log_tail(self, lines: int = 20) -> str:
-        with contextlib.suppress(ValueError):
+    def log(self) -> str:
+        """Everything the process wrote to stdout and stderr so far."""
+        with contextlib.suppress(ValueError):  # closed: stop() flushed it already
             self._log.flush()
         try:
-            text = self.log_path.read_text(errors="replace")
+            return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
-        return "\n".join(text.splitlines()[-lines:])
+
+    def log_tail(self, lines: int = 20) -> str:
+        return "\n".join(self.log().splitlines()[-lines:])
 
     def stop(self, timeout: float = 10.0) -> Optional[int]:
-        """SIGINT to the group, wait up to `timeout` for all of it, then SIGKILL leftovers."""
+        """SIGINT to the group, wait up to `timeout` for all of it, then SIGKILL leftovers.
+
+        A second call only returns the exit code: once the group is gone its id may belong
+        to a new process group, which must not be signalled.
+        """
+        if self._stopped:
+            return self.popen.returncode
         deadline = time.monotonic() + timeout
         if self.alive() or group_members(self.popen.pid):
             with contextlib.suppress(ProcessLookupError, PermissionError):
@@ -142,6 +168,8 @@ class ManagedProcess:
             self.popen.wait(timeout=timeout)
         with contextlib.suppress(ValueError, OSError):
             self._log.close()
+        # Only now: a stop cut short (Ctrl-C while waiting) must be able to run again.
+        self._stopped = True
         return self.popen.returncode
 
 
