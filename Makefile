@@ -31,7 +31,7 @@ sim: setup
 
 # The whole graph headless with its own master: simulator, costmap, DRL planner, rosbag, a goal
 # tour; writes output/bringup-*/ (run.bag, metrics.json, trajectory.png, node logs).
-# Options go in ARGS, e.g. `make demo ARGS="--real-time-factor 0 --goals '2,1 4,2'"`.
+# Options go in ARGS, e.g. `make demo ARGS="--planner dwa --goals '2,1 4,2'"`.
 demo: setup
 	$(ROSENV) rosrun drl_local_planner bringup $(ARGS)
 

@@ -445,3 +445,19 @@ def test_bringup_end_to_end_with_the_real_nodes(tmp_path):
     for name in ("sim_node", "costmap_node", "planner_node", "rosbag_record"):
         assert (out / "logs" / f"{name}.log").exists()
     _assert_nothing_left(out)
+
+
+def test_bringup_refuses_a_real_time_factor_of_zero_and_checks_the_start(capsys):
+    from drl_local_planner.bringup import _parse_options
+
+    with pytest.raises(SystemExit):
+        _parse_options(["--real-time-factor", "0"])
+    assert "--real-time-factor 0 is refused" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _parse_options(["--start", "1,2"])
+    assert '--start must be "x,y,yaw"' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _parse_options(["--start", "1,2,0"])
+    assert "--start needs --world" in capsys.readouterr().err
+    opts = _parse_options(["--planner", "dwa", "--real-time-factor", "2"])
+    assert (opts.planner, opts.real_time_factor, opts.start) == ("dwa", 2.0, None)

@@ -50,6 +50,9 @@ class SimulationConfig:
     """Robot model YAML for generated worlds; empty = the shipped model."""
     robot_name: str = "robot"
     """The robot of the world that cmd_vel drives and whose sensors are published."""
+    start_pose: Optional[List[float]] = None
+    """World files: [x, y, yaw] of the robot at start, instead of the file's pose (checked:
+    inside the world, footprint clear of obstacles)."""
     control_period: float = 0.2
     """Sim seconds per step (one ~step call, one free-run tick) [s]."""
     physics_hz: float = 50.0
@@ -123,7 +126,13 @@ class Simulation:
         self.world: World
         self.episode: Episode
         self.step_count = 0
-        self.reset(seed=config.seed, keep_file_pose=True)
+        if config.start_pose is not None:
+            if len(config.start_pose) != 3:
+                raise ConfigError(f"~start_pose must be [x, y, yaw], got {config.start_pose}")
+            if self._world_spec is None:
+                raise ConfigError("~start_pose is for a world file, not generated worlds")
+        start = None if config.start_pose is None else tuple(config.start_pose)
+        self.reset(seed=config.seed, keep_file_pose=True, start=start)
 
     # --- episode -----------------------------------------------------------------------------
 

@@ -397,6 +397,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--goals",
         help='goals in the map frame, "x,y x,y ..." (default: config/demo_goals.yaml)',
     )
+    parser.add_argument(
+        "--start",
+        help='robot start "x,y,yaw" in the world frame (default: the world file\'s pose)',
+    )
+    parser.add_argument(
+        "--planner",
+        default="d3qn",
+        choices=["d3qn", "dwa", "vfh", "ppo"],
+        help="the local planner planner_node hosts (_planner:=...; default d3qn)",
+    )
     parser.add_argument("--model", help="checkpoint for planner_node (_model:=PATH)")
     parser.add_argument(
         "--goal-timeout", type=float, default=60.0, help="sim seconds per goal (default 60)"
@@ -405,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--real-time-factor",
         type=float,
         default=1.0,
-        help="sim seconds per wall second; 0 = as fast as possible (default 1.0)",
+        help="sim seconds per wall second, > 0 (default 1.0); 0 is refused: the free-running "
+        "sim then outruns the planner",
     )
     parser.add_argument(
         "--output", help="output folder (default: output/bringup-YYYYmmdd-HHMMSS here)"
@@ -431,6 +442,8 @@ class _Options:
     master_uri: Optional[str]
     world: Optional[Path]
     goals: List[Goal]
+    start: Optional[List[float]]
+    planner: str
     model: Optional[Path]
     goal_timeout: float
     real_time_factor: float
@@ -453,8 +466,26 @@ def _parse_options(argv: List[str]) -> _Options:
         parser.error(str(err))
     if not (math.isfinite(args.goal_timeout) and args.goal_timeout > 0):
         parser.error(f"--goal-timeout must be > 0, got {args.goal_timeout}")
-    if not (math.isfinite(args.real_time_factor) and args.real_time_factor >= 0):
-        parser.error(f"--real-time-factor must be >= 0, got {args.real_time_factor}")
+    if args.real_time_factor == 0:
+        parser.error(
+            "--real-time-factor 0 is refused: a free-running sim as fast as possible outruns "
+            "the planner (it reached 0 of 5 goals with 4 collisions), so the run would not be "
+            "the robot's. Give a factor > 0 (e.g. 2), or score faster than real time with "
+            "`python -m training.evaluate --suite ...`, which runs the node's decision path "
+            "in lock-step"
+        )
+    if not (math.isfinite(args.real_time_factor) and args.real_time_factor > 0):
+        parser.error(f"--real-time-factor must be > 0, got {args.real_time_factor}")
+    start = None
+    if args.start is not None:
+        try:
+            start = [float(v) for v in args.start.split(",")]
+        except ValueError:
+            start = []
+        if len(start) != 3 or not all(math.isfinite(v) for v in start):
+            parser.error(f'--start must be "x,y,yaw" (three finite numbers), got {args.start!r}')
+        if not args.world:
+            parser.error("--start needs --world (generated worlds pick their own start)")
     world = Path(args.world).resolve() if args.world else None
     if world is not None and not world.is_file():
         parser.error(f"--world: no such file {args.world}")
@@ -478,6 +509,8 @@ def _parse_options(argv: List[str]) -> _Options:
         master_uri=args.master_uri,
         world=world,
         goals=goals,
+        start=start,
+        planner=args.planner,
         model=model,
         goal_timeout=args.goal_timeout,
         real_time_factor=args.real_time_factor,
@@ -720,13 +753,17 @@ def _start_nodes(group: ProcessGroup, opts: _Options) -> None:
     sim = ["rosrun", "box2d_sim", "sim_node", f"_real_time_factor:={opts.real_time_factor}"]
     if opts.world is not None:
         sim.append(f"_world_file:={opts.world}")
+    if opts.start is not None:
+        sim.append(f"_start_pose:=[{', '.join(repr(v) for v in opts.start)}]")
     group.start("sim_node", sim)
     costmap = opts.costmap_command or ["rosrun", "drl_local_planner", "costmap_node"]
     if costmap != ["none"]:
         group.start("costmap_node", costmap)
     planner = opts.planner_command or ["rosrun", "drl_local_planner", "planner_node"]
-    if opts.planner_command is None and opts.model is not None:
-        planner.append(f"_model:={opts.model}")
+    if opts.planner_command is None:
+        planner.append(f"_planner:={opts.planner}")
+        if opts.model is not None:
+            planner.append(f"_model:={opts.model}")
     group.start("planner_node", planner)
     if opts.bag:
         bag = ["rosbag", "record", "-O", str(opts.output / "run.bag"), *RECORDED_TOPICS]
