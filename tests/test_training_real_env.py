@@ -1,0 +1,125 @@
+"""The trainer on the real in-process env: VecNavEnv's final_obs, and the CLI's kill, resume
+and run record on real worlds with the paper's network."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from drl_local_planner.qnetwork import load_checkpoint
+from training.__main__ import main
+from training.envs import InProcessNavEnv, NavEnvConfig, VecNavEnv, make_vec_env
+
+torch.set_num_threads(1)
+
+STAGE_ONE = {"num_static_obstacles": 2, "num_moving_obstacles": 0, "min_goal_distance": 1.0,
+             "max_goal_distance": 2.0}  # fmt: skip
+"""The first curriculum stage of training/configs/cpu.yaml."""
+
+
+def test_vec_env_final_obs_is_the_finished_episodes_last_obs():
+    env_kwargs = {"max_steps": 4}  # every episode ends within 4 steps: many ends in 12 steps
+    vec = make_vec_env(2, 11, **env_kwargs)
+    references = [InProcessNavEnv(NavEnvConfig.from_dict(env_kwargs)) for _ in range(2)]
+    vec.set_curriculum(STAGE_ONE)
+    obs, _ = vec.reset(seed=11)
+    for i, ref in enumerate(references):
+        ref.set_curriculum(STAGE_ONE)
+        ref.reset(seed=11 + i)  # what VecNavEnv.reset does for env i
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(12):
+        actions = rng.integers(0, 28, size=2)
+        previous = obs
+        obs, rewards, terminated, truncated, infos = vec.step(actions)
+        for i, ref in enumerate(references):
+            last, reward, term, trunc, _ = ref.step(int(actions[i]))
+            assert (rewards[i], terminated[i], truncated[i]) == (np.float32(reward), term, trunc)
+            if not (term or trunc):
+                assert "final_obs" not in infos[i]
+                np.testing.assert_array_equal(obs["maps"][i], last["maps"])
+                continue
+            ends += 1
+            final = infos[i]["final_obs"]
+            np.testing.assert_array_equal(final["maps"], last["maps"])
+            np.testing.assert_array_equal(final["vector"], last["vector"])
+            # it continues the finished episode: the previous obs's frames shifted by one
+            np.testing.assert_array_equal(final["maps"][:-1], previous["maps"][i][1:])
+            # while the returned obs is the next episode's first: one frame, repeated
+            first, _ = ref.reset()
+            np.testing.assert_array_equal(obs["maps"][i], first["maps"])
+            np.testing.assert_array_equal(obs["vector"][i], first["vector"])
+            assert all(np.array_equal(f, first["maps"][0]) for f in first["maps"])
+            assert not np.array_equal(final["vector"], obs["vector"][i])  # another goal
+    assert ends >= 4
+
+
+CONFIG = {
+    "total_steps": 128,
+    "num_envs": 2,
+    "seed": 5,
+    "checkpoint_every": 48,
+    "log_every": 16,
+    "d3qn": {"batch_size": 8, "replay_capacity": 1000, "learning_starts": 32, "train_every": 8,
+             "target_sync_every": 4, "epsilon_decay_steps": 200, "per_beta_steps": 400},
+    "curriculum": {"stages": [STAGE_ONE], "window": 5, "min_episodes": 5},
+    "env": {"max_steps": 30},
+}  # fmt: skip
+
+
+def _progress(run_dir):
+    with open(run_dir / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    timing = ("updates_per_s", "env_steps_per_s")
+    return [{k: v for k, v in row.items() if k not in timing} for row in rows]
+
+
+def test_cli_trains_checkpoints_and_resumes_on_the_real_env(tmp_path, monkeypatch):
+    killed_cfg, recipe_cfg = tmp_path / "killed.yaml", tmp_path / "recipe.yaml"
+    killed_cfg.write_text(yaml.safe_dump({**CONFIG, "run_dir": str(tmp_path / "killed")}))
+    recipe_cfg.write_text(yaml.safe_dump({**CONFIG, "run_dir": str(tmp_path / "recipe")}))
+
+    real_step = VecNavEnv.step
+    calls = {"n": 0}
+
+    def dies_at_step_80(self, actions):
+        calls["n"] += 1
+        if calls["n"] > 40:
+            raise KeyboardInterrupt("killed")
+        return real_step(self, actions)
+
+    monkeypatch.setattr(VecNavEnv, "step", dies_at_step_80)
+    with pytest.raises(KeyboardInterrupt):
+        main(["train", str(killed_cfg), "--num-threads", "1"])
+    monkeypatch.setattr(VecNavEnv, "step", real_step)
+    run = tmp_path / "killed"
+    assert (run / "checkpoints" / "latest").read_text() == "step_0000000048"
+    assert main(["train", str(killed_cfg), "--resume", "--num-threads", "1"]) == 0
+
+    first, second = yaml.safe_load((run / "record.yaml").read_text())["invocations"]
+    assert first["command"] == f"python -m training train {killed_cfg} --num-threads 1"
+    assert (first["outcome"], first["last_checkpoint"], first["end_step"]) == (
+        "interrupted", 48, 80
+    )  # fmt: skip
+    assert (second["outcome"], second["start_step"], second["end_step"]) == ("finished", 48, 128)
+    rows = _progress(run)
+    assert [int(r["step"]) for r in rows] == list(range(16, 129, 16))  # 64 and 80 cut, rewritten
+    # 49 vector steps from step 32 (learning_starts) to 128, 2 transitions each, 8 per update
+    assert int(rows[-1]["updates"]) == 49 * 2 // 8
+
+    # the record's recipe: each call with --total-steps at the step the next went on from
+    _, _, actions, meta = load_checkpoint(run / "model_final_fp16.pt")
+    assert len(actions) == 28 and meta["step"] == 128
+    assert [c["steps"] for c in meta["lineage"]] == [[0, 48], [48, 128]]
+    assert main(["train", str(recipe_cfg), "--total-steps", "48", "--num-threads", "1"]) == 0
+    assert main(["train", str(recipe_cfg), "--resume", "--num-threads", "1"]) == 0
+    assert _progress(tmp_path / "recipe") == rows
+    name = "checkpoints/step_0000000128/state.pt"
+    killed = torch.load(run / name, weights_only=False)["agent"]["online"]
+    recipe = torch.load(tmp_path / "recipe" / name, weights_only=False)["agent"]["online"]
+    for key, value in killed.items():
+        assert torch.equal(value, recipe[key]), key
