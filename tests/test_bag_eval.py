@@ -347,6 +347,15 @@ def test_straight_drive_metrics_by_hand(tmp_path, store, msgs):
     assert any("top speed measured in the bag, 0.500 m/s" in n for n in result["notes"])
 
 
+def test_next_goals_first_command_is_not_a_safety_stop(tmp_path, store, msgs):
+    """move_base's zero at a result, then the next goal's first command at the same time."""
+    messages = straight_drive(msgs) + straight_drive(msgs, t0=4.0, x0=2.0)
+    goals = evaluate(write_bag(tmp_path / "two.bag", store, messages))["windows"]
+    assert [g.safety_stops for g in goals] == [1, 1]  # only the zeros at 2 s and 6 s
+    stops = [e.t for g in goals for e in g.events if e.kind == "safety stop"]
+    assert stops == pytest.approx([2.0, 6.0])
+
+
 def test_max_speed_sets_the_barn_reference(tmp_path, store, msgs):
     bag = write_bag(tmp_path / "drive.bag", store, straight_drive(msgs))
     (goal,) = evaluate(bag, bag_eval.EvalConfig(max_speed=2.0))["windows"]
@@ -969,6 +978,6 @@ def test_bag_recorded_by_rosbag_record(tmp_path, ros_nodes, rospy_client):
     assert bag.is_file(), "rosbag record left no closed bag"
     result = evaluate(bag, odom=f"{ns}/odom", cmd_vel=f"{ns}/cmd_vel",
                       goal=f"{ns}/move_base_simple/goal")  # fmt: skip
-    (measured,) = result["goals"]
+    (measured,) = result["windows"]
     assert measured.path_length_m > 0.3
     assert measured.max_speed == pytest.approx(0.3, abs=0.05)

@@ -51,7 +51,8 @@ Definitions (the README's bag-evaluation section repeats them for users):
   0.5 s after motion. Time at rest: the summed rest time of the window.
 * safety stops (goals only): a zero command after a non-zero one, with a non-zero command
   after it in the same goal, i.e. the planner stopped and then went on. The zero that
-  move_base sends on success or abort is not one (nothing follows it). In a window without
+  move_base sends on success or abort is not one (nothing of the goal follows it; the
+  goal's last 0.1 s is left out, so the next goal's first command does not count). Without
   a goal the commands are an operator's: a zero there is letting go of the stick, so the
   metric is n/a and "stops" (from odometry) stand in. ``--replay`` counts the safety
   layer's own stops.
@@ -151,6 +152,8 @@ DRIVING_SPEED = 0.05
 """m/s of odometry at or within DRIVING_LOOKBACK_S before a close scan that makes it a hit."""
 DRIVING_LOOKBACK_S = 0.5
 EVENT_GAP_S = 1.0
+END_MARGIN_S = 0.1
+"""Seconds before a goal's end where a zero command is move_base's sign-off, not a stop."""
 """Contacts closer together than this are one event."""
 
 
@@ -741,14 +744,21 @@ _WHAT = {
 
 
 def read_bag(
-    path, topics: TopicConfig = TopicConfig(), salvage: bool = False, replay_inputs: bool = False
+    path,
+    topics: TopicConfig = TopicConfig(),
+    salvage: bool = False,
+    replay_inputs: bool = False,
+    costmaps: bool = False,
 ) -> BagData:
-    """The only stage that touches files: messages of the configured topics -> BagData."""
+    """The only stage that touches files: messages of the configured topics -> BagData.
+
+    `replay_inputs`: the costmap is required (replay); `costmaps`: read it when the bag
+    has it (the report's snapshots)."""
     path = Path(path)
     names = topics
     goal_topics = _goal_topics(names)
     roles = ["odom", "cmd_vel", "scan", "collision", "map", "plan", "tf", "tf_static"]
-    if replay_inputs:
+    if replay_inputs or costmaps:
         roles += ["costmap", "costmap_updates"]
     wanted = [names.topic(r) for r in roles] + goal_topics
     # The result topic depends on which goal topic the bag has: read every candidate.
@@ -932,8 +942,8 @@ def list_topics(path, names: TopicConfig = TopicConfig()) -> str:
         lines.append(f"  {topic:<44} {kinds:<40} {len(times):>7} {rate:>9}")
         for kind in raw.topics[topic]:
             flag = _SUGGEST.get(kind)
-            if flag == "--goal-topic" and "goal" not in topic:
-                continue  # a PoseStamped that is not a goal
+            if flag == "--goal-topic" and not topic.endswith("/goal"):
+                continue  # a PoseStamped that is not a goal (e.g. /planner/local_goal)
             if flag:
                 suggestions.setdefault(flag, []).append(topic)
     defaults = {
@@ -946,7 +956,8 @@ def list_topics(path, names: TopicConfig = TopicConfig()) -> str:
     flags = []
     for flag in sorted(suggestions, key=list(defaults).index):
         topics = suggestions[flag]
-        if defaults.get(flag) not in topics:
+        usual = _goal_topics(names) if flag == "--goal-topic" else [defaults[flag]]
+        if not set(usual) & set(topics):
             flags.append(f"{flag} {topics[0]}")
             if len(topics) > 1:
                 lines.append(f"  {flag}: also {', '.join(topics[1:])}")
@@ -1461,21 +1472,25 @@ def barn_score(success: bool, reference_length: float, time_s: float, speed: flo
     return float(optimal / np.clip(time_s, 2 * optimal, 8 * optimal))
 
 
-def safety_stops(v: np.ndarray, w: np.ndarray) -> int:
-    """Zero commands after a non-zero one that are followed by a non-zero one again."""
+def _stop_starts(v: np.ndarray, w: np.ndarray) -> List[int]:
     go = (np.asarray(v) != 0.0) | (np.asarray(w) != 0.0)
-    count, i = 0, 1
+    starts, i = [], 1
     while i < len(go):
         if not go[i] and go[i - 1]:
             j = i
             while j < len(go) and not go[j]:
                 j += 1
             if j < len(go):
-                count += 1
+                starts.append(i)
             i = j
         else:
             i += 1
-    return count
+    return starts
+
+
+def safety_stops(v: np.ndarray, w: np.ndarray) -> int:
+    """Zero commands after a non-zero one that are followed by a non-zero one again."""
+    return len(_stop_starts(v, w))
 
 
 @dataclass
@@ -1595,7 +1610,23 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
         na["safety_stops"] = (
             "no goal: the commands are an operator's (a zero is letting go of the stick); see stops"
         )
-    n_safety = safety_stops(cmd_v, cmd_w) if "safety_stops" not in na else math.nan
+    # The goal's last END_MARGIN_S (and the command at its end, which may be the next
+    # goal's first) belong to move_base's sign-off.
+    active = cmd_t < t1 - END_MARGIN_S
+    n_safety = math.nan
+    if "safety_stops" not in na:
+        n_safety = safety_stops(cmd_v[active], cmd_w[active])
+        for k in _stop_starts(cmd_v[active], cmd_w[active]):
+            i = traj.at(cmd_t[active][k])
+            events.append(
+                Event(
+                    float(cmd_t[active][k]),
+                    "safety stop",
+                    float(traj.world[i, 0]),
+                    float(traj.world[i, 1]),
+                    math.nan,
+                )
+            )
 
     # Derivatives.
     jerk = jerk_rms(traj.deriv_t[idx], v)
@@ -2256,11 +2287,11 @@ def write_markdown(
             lines.append("| " + " | ".join(cells) + " |")
         for m in r["windows"]:
             for e in m.events:
-                if e.kind != "jump":
-                    lines.append(
-                        f"- {m.kind} {m.index}: {e.kind} at {e.t - start:.2f} s, "
-                        f"({e.x:.2f}, {e.y:.2f}), clearance {e.value:.3f} m"
-                    )
+                what = {"jump": f"correction {e.value:.3f} m", "safety stop": "zero command"}
+                lines.append(
+                    f"- {m.kind} {m.index}: {e.kind} at {e.t - start:.2f} s, "
+                    f"({e.x:.2f}, {e.y:.2f}), " + what.get(e.kind, f"clearance {e.value:.3f} m")
+                )
         lines += [""] + [f"![{Path(p).name}]({Path(p).name})" for p in images.get(label, [])]
     Path(path).write_text("\n".join(lines) + "\n")
 
@@ -2398,12 +2429,30 @@ def _snapshot(ax, ctx: Context, event: Event, start: float) -> None:
         xytext=tuple(centre),
         arrowprops={"arrowstyle": "->"},
     )
-    span = 1.5
+    span = 2.5
     ax.set_xlim(centre[0] - span, centre[0] + span)
     ax.set_ylim(centre[1] - span, centre[1] + span)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=6)
     ax.set_title(f"{event.kind} at {event.t - start:.1f} s: {event.value:.3f} m", fontsize=8)
+
+
+def _closest_approach(ctx: Context, m: WindowMetrics) -> Optional[Event]:
+    keep = np.nonzero((ctx.scans.t >= m.t_start) & (ctx.scans.t <= m.t_end))[0]
+    finite = keep[np.isfinite(ctx.scans.clearance[keep])]
+    if not len(finite):
+        return None
+    k = int(finite[np.argmin(ctx.scans.clearance[finite])])
+    i = ctx.traj.at(ctx.scans.t[k])
+    x, y = ctx.traj.world[i, :2]
+    return Event(
+        float(ctx.scans.t[k]),
+        "closest approach",
+        float(x),
+        float(y),
+        float(ctx.scans.clearance[k]),
+        k,
+    )
 
 
 def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
@@ -2412,7 +2461,10 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
     ctx: Context = result["context"]
     cfg, traj, data = ctx.cfg, ctx.traj, ctx.data
     start = data.start
-    shots = [e for e in m.events if e.kind != "jump"][:3]
+    shots = [e for e in m.events if e.kind in _EVENT_STYLE][:3]
+    if not shots:
+        closest = _closest_approach(ctx, m)
+        shots = [closest] if closest is not None else []
     fig = plt.figure(figsize=(13, 9))
     grid = fig.add_gridspec(4, 3, height_ratios=[1, 1, 1, 1.15], hspace=0.45, wspace=0.28)
     ax_map = fig.add_subplot(grid[0:3, 0:2])
@@ -2427,12 +2479,16 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
     extra = [xy]
     if math.isfinite(m.goal_x):
         extra.append(np.array([[m.goal_x, m.goal_y]]))
+    has_map = data.static_map is not None and data.static_map.frame in ("", traj.frame)
+    cloud = np.zeros((0, 2)) if has_map else _accumulated(ctx, m.t_start, m.t_end)
+    if len(cloud):  # the walls around the path, up to 3 m from it
+        lo, hi = xy.min(axis=0) - 3.0, xy.max(axis=0) + 3.0
+        extra.append(cloud[np.all((cloud >= lo) & (cloud <= hi), axis=1)])
     xlim, ylim = _bounds(extra)
-    if data.static_map is not None and data.static_map.frame in ("", traj.frame):
+    if has_map:
         _shade(data.static_map, ax_map)
         background = "map"
     else:
-        cloud = _accumulated(ctx, m.t_start, m.t_end)
         if len(cloud):
             hist, _, _ = np.histogram2d(cloud[:, 0], cloud[:, 1], bins=160, range=[xlim, ylim])
             ax_map.imshow(
@@ -2524,8 +2580,16 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
             for ax in (ax_v, ax_w, ax_c):
                 ax.axvspan(max(a, m.t_start) - start, min(b, m.t_end) - start, color="0.9", lw=0)
     for e in m.events:
-        colour = _EVENT_STYLE.get(e.kind, ("", "red", ""))[1]
-        ax_c.axvline(e.t - start, color=colour, lw=0.8, ls="--")
+        if e.kind in _EVENT_STYLE:
+            ax_c.axvline(e.t - start, color=_EVENT_STYLE[e.kind][1], lw=0.8, ls="--")
+        elif e.kind == "safety stop":
+            ax_v.axvline(e.t - start, color="red", lw=0.8, ls="--")
+        elif e.kind == "jump":
+            ax_v.axvline(e.t - start, color="magenta", lw=0.8, ls=":")
+    if any(e.kind == "safety stop" for e in m.events):
+        ax_v.plot([], [], "--", color="red", lw=0.8, label="safety stop")
+        ax_v.legend(fontsize=6, loc="upper right")
+    ax_c.set_xlim(m.t_start - start, m.t_end - start)
     ax_c.set_ylabel("clearance [m]", fontsize=8)
     ax_c.set_xlabel("time since bag start [s] (grey: at rest)", fontsize=8)
     ax_c.legend(fontsize=6, loc="upper right")
@@ -2535,17 +2599,21 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
     if shots:
         for k, e in enumerate(shots):
             _snapshot(fig.add_subplot(grid[3, k]), ctx, e, start)
+        if len(shots) == 1 and shots[0].kind == "closest approach":
+            ax = fig.add_subplot(grid[3, 1:])
+            ax.axis("off")
+            ax.text(
+                0.02,
+                0.5,
+                "no collision, contact or near-miss:\nthe scan at the closest approach",
+                ha="left",
+                va="center",
+                fontsize=9,
+            )
     else:
         ax = fig.add_subplot(grid[3, :])
         ax.axis("off")
-        ax.text(
-            0.5,
-            0.5,
-            "no collision, contact or near-miss: no snapshot",
-            ha="center",
-            va="center",
-            fontsize=9,
-        )
+        ax.text(0.5, 0.5, "no scan: no snapshot", ha="center", va="center", fontsize=9)
 
     what = f"goal {m.index}: {m.outcome} ({m.status})" if m.kind == "goal" else f"segment {m.index}"
     fig.suptitle(
@@ -2802,7 +2870,13 @@ def run(args: argparse.Namespace, out=None) -> Dict[str, Dict[str, Any]]:
         core = make_core(args.replay, cfg.footprint_radius, args.control_period, kind)
     results, steps = {}, []
     for label, bag in zip(_labels(args.bags), args.bags):
-        data = read_bag(bag, names, salvage=args.salvage, replay_inputs=core is not None)
+        data = read_bag(
+            bag,
+            names,
+            salvage=args.salvage,
+            replay_inputs=core is not None,
+            costmaps=bool(args.report),
+        )
         result = evaluate(data, names, cfg)
         if core is not None:
             ctx = result["context"]
