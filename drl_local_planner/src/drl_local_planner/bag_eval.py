@@ -2466,7 +2466,9 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
         closest = _closest_approach(ctx, m)
         shots = [closest] if closest is not None else []
     fig = plt.figure(figsize=(13, 9))
-    grid = fig.add_gridspec(4, 3, height_ratios=[1, 1, 1, 1.15], hspace=0.45, wspace=0.28)
+    grid = fig.add_gridspec(
+        4, 3, height_ratios=[1, 1, 1, 1.15], hspace=0.45, wspace=0.28, bottom=0.07
+    )
     ax_map = fig.add_subplot(grid[0:3, 0:2])
     ax_v = fig.add_subplot(grid[0, 2])
     ax_w = fig.add_subplot(grid[1, 2], sharex=ax_v)
@@ -2523,7 +2525,16 @@ def plot_window_png(path, result: Mapping[str, Any], m: WindowMetrics) -> None:
     ax_map.set_aspect("equal")
     ax_map.set_xlabel(f"x ({traj.frame}) [m]")
     ax_map.set_ylabel("y [m]")
-    ax_map.legend(loc="upper left", bbox_to_anchor=(1.0, -0.02), fontsize=7, ncol=2, frameon=False)
+    handles, names = ax_map.get_legend_handles_labels()
+    fig.legend(
+        handles,
+        names,
+        loc="lower center",
+        ncol=len(names),
+        fontsize=8,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.0),
+    )
     ax_map.set_title(f"background: {background}", fontsize=8)
 
     t = traj.t[idx] - start
