@@ -1509,9 +1509,15 @@ def scan_clearances(
     t = tb.axis("scan", stamps, np.array([s.t for s in data.scans], dtype=np.float64))
     clearance = np.full(len(data.scans), np.inf)
     mounted = True
+    mounts: Dict[str, Optional[Dict[int, np.ndarray]]] = {}  # one tf lookup per laser frame
+    for frame in {s.frame for s in data.scans}:
+        rows = np.array([i for i, s in enumerate(data.scans) if s.frame == frame])
+        found = tree.lookup(names.base_frame, frame, t[rows]) if frame else None
+        mounts[frame] = None if found is None else dict(zip(rows.tolist(), found))
     for i, scan in enumerate(data.scans):
         points = scan.points()
-        mount = tree.lookup(names.base_frame, scan.frame, np.array([t[i]])) if scan.frame else None
+        by_scan = mounts[scan.frame]
+        mount = None if by_scan is None else by_scan[i][None, :]
         if mount is None:
             mounted = False
         elif len(points):
