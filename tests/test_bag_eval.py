@@ -820,9 +820,7 @@ def test_report_folder_has_a_png_per_window_and_a_markdown_page(tmp_path, store,
     assert "- segment 1: contact at rest at 6.00 s, (0.80, 0.00), clearance 0.100 m" in page
     assert "![teleop_segment1.png](teleop_segment1.png)" in page
     rows = list(csv.DictReader((out / "windows.csv").open()))
-    assert [r["path_length_m"] for r in rows] == [str(0.8), str(0.4)] or [
-        float(r["path_length_m"]) for r in rows
-    ] == pytest.approx([0.8, 0.4])
+    assert [float(r["path_length_m"]) for r in rows] == pytest.approx([0.8, 0.4])
     assert rows[0]["safety_stops"] == "n/a"
     report = json.loads((out / "metrics.json").read_text())
     assert report["bags"][0]["windows"][0]["na"]["safety_stops"].startswith("no goal")
