@@ -1,4 +1,8 @@
-"""Q-network: shapes, 'same' padding, dueling head, numpy twin, checkpoints, policy."""
+"""Q-network: shapes, 'same' padding, dueling head, numpy twin, checkpoints, policy.
+
+One file for the modules of the split network: architecture, qnetwork (torch), numpy_qnetwork,
+checkpoint and q_policy.
+"""
 
 from __future__ import annotations
 
@@ -12,22 +16,31 @@ import numpy as np
 import pytest
 import torch
 
-from drl_local_planner import qnetwork
+from drl_local_planner import q_policy, qnetwork
 from drl_local_planner.actions import ActionTable
-from drl_local_planner.observation import Observation, ObservationConfig
-from drl_local_planner.qnetwork import (
+from drl_local_planner.architecture import (
     ArchitectureConfig,
-    CheckpointError,
-    DuelingQNetwork,
-    NumpyQNetwork,
-    QPolicy,
+    ArchitectureError,
     dueling_aggregate,
-    export_npz,
-    load_checkpoint,
     parameter_count,
     same_padding,
+)
+from drl_local_planner.checkpoint import (
+    CheckpointError,
+    export_npz,
+    load_checkpoint,
     save_checkpoint,
 )
+from drl_local_planner.numpy_qnetwork import NumpyQNetwork
+from drl_local_planner.observation import Observation, ObservationConfig
+from drl_local_planner.q_policy import QPolicy
+from drl_local_planner.qnetwork import DuelingQNetwork
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHIPPED_MODELS = [
+    os.path.join(REPO, "drl_local_planner", "models", name)
+    for name in ("d3qn.pt", "d3qn_untrained.pt")
+]
 
 
 def scaled_model(seed: int = 0, arch=None) -> DuelingQNetwork:
@@ -298,7 +311,8 @@ def test_npz_export_loads_without_torch(tmp_path):
         import sys, json
         sys.modules["torch"] = None  # any 'import torch' now fails
         import numpy as np
-        from drl_local_planner.qnetwork import load_checkpoint, CheckpointError, QPolicy
+        from drl_local_planner.checkpoint import load_checkpoint, CheckpointError
+        from drl_local_planner.q_policy import QPolicy
         net, cfg, actions, meta = load_checkpoint({str(tmp_path / "m.npz")!r}, backend="numpy")
         maps = np.load({str(tmp_path / "maps.npy")!r})
         q = net.q_values(maps, np.load({str(tmp_path / "vector.npy")!r}))
@@ -426,33 +440,61 @@ def test_numpy_policy_sets_the_blas_thread_count():
     model = scaled_model()
     if _openblas_thread_count() is None:
         pytest.skip("numpy is not linked against OpenBLAS here")
-    qnetwork.set_blas_threads(2)
+    q_policy.set_blas_threads(2)
     QPolicy(model, backend="numpy")  # no num_threads: left as it is
     assert _openblas_thread_count() == min(2, os.cpu_count() or 1)
     QPolicy(model, backend="numpy", num_threads=1)
     assert _openblas_thread_count() == 1
 
 
-def test_module_imports_without_torch():
+def test_the_numpy_path_imports_without_torch():
+    # What a robot without torch runs: planner_node's imports and the numpy backend.
     script = textwrap.dedent(
         """
         import sys
-        sys.modules["torch"] = None
-        import drl_local_planner.qnetwork as q
-        assert q.parameter_count() == 2562237
+        sys.modules["torch"] = None  # any 'import torch' now fails
+        import drl_local_planner.architecture as a
+        import drl_local_planner.checkpoint
+        import drl_local_planner.numpy_qnetwork
+        import drl_local_planner.q_policy
+        assert a.parameter_count() == 2562237
         try:
-            q.DuelingQNetwork
+            import drl_local_planner.qnetwork
         except ImportError as exc:
-            print("LAZY", exc)
+            print("TORCH-ONLY", exc)
         """
     )
     out = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=False
     )
     assert out.returncode == 0, out.stderr
-    assert "LAZY torch is not installed" in out.stdout
+    assert "TORCH-ONLY drl_local_planner.qnetwork is the torch network" in out.stdout
+    assert "backend 'numpy'" in out.stdout
 
 
-def test_module_getattr_unknown_name():
-    with pytest.raises(AttributeError):
-        qnetwork.NoSuchThing  # noqa: B018
+def test_older_imports_from_qnetwork_still_work():
+    # Code written before the split (trainer, tools) imports these from qnetwork.
+    assert qnetwork.QPolicy is QPolicy and qnetwork.save_checkpoint is save_checkpoint
+    assert qnetwork.CheckpointError is CheckpointError
+    assert qnetwork.ArchitectureConfig is ArchitectureConfig
+    assert qnetwork.NumpyQNetwork is NumpyQNetwork
+
+
+def test_direct_architecture_with_a_bad_size_is_refused():
+    with pytest.raises(ArchitectureError, match="architecture hidden must be a positive integer"):
+        ArchitectureConfig(hidden=0)
+
+
+@pytest.mark.parametrize("path", SHIPPED_MODELS, ids=os.path.basename)
+def test_shipped_checkpoints_load_on_both_backends(path):
+    model, obs_cfg, actions, metadata = load_checkpoint(
+        path, expect_observation=ObservationConfig(), expect_actions=ActionTable()
+    )
+    assert isinstance(model, DuelingQNetwork) and len(actions) == 28
+    assert obs_cfg == ObservationConfig()
+    assert isinstance(metadata.get("trained"), bool)
+    numpy_model, *_ = load_checkpoint(path, backend="numpy")
+    maps, vector = random_inputs(2)
+    with torch.no_grad():
+        expected = model(torch.from_numpy(maps), torch.from_numpy(vector)).numpy()
+    assert np.abs(numpy_model.q_values(maps, vector) - expected).max() < 1e-3

@@ -14,8 +14,10 @@ from pathlib import Path
 import torch
 
 from drl_local_planner.actions import ActionTable
+from drl_local_planner.architecture import ArchitectureConfig
+from drl_local_planner.checkpoint import save_checkpoint
 from drl_local_planner.observation import ObservationConfig
-from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork, save_checkpoint
+from drl_local_planner.qnetwork import DuelingQNetwork
 
 OUT = Path(__file__).resolve().parents[1] / "drl_local_planner" / "models" / "d3qn_untrained.pt"
 

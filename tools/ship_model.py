@@ -17,7 +17,7 @@ import json
 import os
 import sys
 
-from drl_local_planner.qnetwork import load_checkpoint, save_checkpoint
+from drl_local_planner.checkpoint import load_checkpoint, save_checkpoint
 
 RECORD_KEYS = ("command", "git_commit", "config", "lineage")
 """Metadata the trainer writes into every exported network (training.trainer)."""

@@ -39,8 +39,10 @@ def _random(obs, rng):
 def _greedy_policy():
     import torch
 
+    from drl_local_planner.architecture import ArchitectureConfig
     from drl_local_planner.observation import Observation
-    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork, QPolicy
+    from drl_local_planner.q_policy import QPolicy
+    from drl_local_planner.qnetwork import DuelingQNetwork
 
     torch.manual_seed(0)
     policy = QPolicy(DuelingQNetwork(ArchitectureConfig()), backend="torch", num_threads=1)

@@ -2,7 +2,7 @@
 
 The map history lives here (one per goal, reset by :meth:`D3QNPlanner.reset`), so the
 observation the node feeds the network is built exactly as in training. The policy is
-anything with ``q_values(Observation) -> (n_actions,)``: ``qnetwork.QPolicy`` on the robot,
+anything with ``q_values(Observation) -> (n_actions,)``: ``q_policy.QPolicy`` on the robot,
 the trainer's online network during validation.
 """
 
@@ -41,8 +41,8 @@ class D3QNPlanner(LocalPlanner):
         cls, path: str, backend: str = "torch", num_threads: Optional[int] = 1
     ) -> D3QNPlanner:
         """The network, observation config and action table a checkpoint carries
-        (``qnetwork.CheckpointError`` names a mismatch or a corrupt file)."""
-        from drl_local_planner.qnetwork import QPolicy
+        (``checkpoint.CheckpointError`` names a mismatch or a corrupt file)."""
+        from drl_local_planner.q_policy import QPolicy
 
         policy, obs_cfg, actions, metadata = QPolicy.from_checkpoint(
             path, backend=backend, num_threads=num_threads

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from box2d_sim.config import ConfigError
+from drl_local_planner.checkpoint import CheckpointError
 from drl_local_planner.local_planner import PLANNERS, SafeLocalPlanner, make_local_planner
 from drl_local_planner.planner import GoalMonitor
-from drl_local_planner.qnetwork import CheckpointError
 from drl_local_planner.safety import SafetyConfig
 
 __all__ = ["PlannerNodeConfig", "build_planner", "goal_monitor", "safety_config"]

@@ -41,6 +41,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from box2d_sim.config import ConfigError, load_dataclass
 from box2d_sim.pose2d import pose2d_from_transform
 from drl_local_planner import ros_grid
+from drl_local_planner.checkpoint import CheckpointError
 from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.local_planner import (
     PlannerInputs,
@@ -58,7 +59,6 @@ from drl_local_planner.planner import (
     transform_path,
 )
 from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
-from drl_local_planner.qnetwork import CheckpointError
 
 
 class GoalRejected(Exception):
