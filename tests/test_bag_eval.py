@@ -555,9 +555,9 @@ def test_teleop_bag_without_goals_by_hand(tmp_path, store, msgs, capsys):
     # |dw|: +0.1 -> -0.1 at 3 s, -0.1 -> 0 at 5 s; the commands span 1..9 s.
     assert seg.mean_abs_dw_per_s == pytest.approx(0.3 / 8.0)
     assert seg.min_clearance_m == pytest.approx(0.1, abs=1e-6)
-    assert (seg.near_misses, seg.collisions, seg.contacts_at_rest) == (1, 0, 1)
+    assert (seg.near_misses, seg.collisions, seg.contacts) == (1, 0, 1)
     kinds = [(e.kind, round(e.t, 3), round(e.value, 3)) for e in seg.events]
-    assert kinds == [("near-miss", 3.0, 0.25), ("contact at rest", 6.0, 0.1)]
+    assert kinds == [("near-miss", 3.0, 0.25), ("contact", 6.0, 0.1)]
     assert (seg.start_x, seg.end_x) == pytest.approx((0.0, 1.2))
     # The operator letting go of the stick is not a safety stop: n/a, with the reason.
     assert math.isnan(seg.safety_stops)
@@ -604,7 +604,7 @@ def test_clock_offset_is_detected_and_aligned(tmp_path, store, msgs):
     )
     a, b = plain["windows"][0], ahead["windows"][0]
     for key in ("path_length_m", "max_speed", "time_at_rest_s", "min_clearance_m",
-                "near_misses", "contacts_at_rest", "stops", "mean_abs_dw_per_s"):  # fmt: skip
+                "near_misses", "contacts", "stops", "mean_abs_dw_per_s"):  # fmt: skip
         assert getattr(b, key) == pytest.approx(getattr(a, key)), key
     assert [round(e.t, 6) for e in b.events] == [round(e.t, 6) for e in a.events]
 
@@ -788,6 +788,20 @@ def test_footprint_radius_is_not_the_collision_distance(tmp_path, store, msgs):
     assert planner.safety.cfg.footprint_radius == 0.3
 
 
+def test_a_hand_beside_a_driving_robot_is_a_contact_not_a_collision(tmp_path, store, msgs):
+    """Picked up mid-run: a 0.1 m return at +90 degrees while driving along +x; the same
+    return straight ahead is a collision."""
+    beside = [1.0] * 18 + [0.1]  # the last beam is at +90 degrees
+    ahead = [1.0] * 9 + [0.1] + [1.0] * 9
+    outcomes = []
+    for name, ranges in (("beside", beside), ("ahead", ahead)):
+        messages = [m for m in straight_drive(msgs) if not (m[0] == "/scan" and m[1] == 3.0)]
+        messages.append(("/scan", 3.0, msgs.scan(3.0, ranges)))
+        (goal,) = evaluate(write_bag(tmp_path / f"{name}.bag", store, messages))["windows"]
+        outcomes.append((goal.collisions, goal.contacts, goal.outcome))
+    assert outcomes == [(0, 1, "success"), (1, 0, "collision")]
+
+
 def test_dw_per_second_does_not_depend_on_the_command_rate(tmp_path, store, msgs):
     """Item 7: a square wave of +-0.1 rad/s (1 s halves) sent at 5 Hz and at 20 Hz."""
     values = []
@@ -817,7 +831,7 @@ def test_report_folder_has_a_png_per_window_and_a_markdown_page(tmp_path, store,
     assert "| distance (m, odom) | 1.20 |" in page
     assert "| safety stops | n/a |" in page
     assert "- segment 0: near-miss at 3.00 s, (0.40, 0.00), clearance 0.250 m" in page
-    assert "- segment 1: contact at rest at 6.00 s, (0.80, 0.00), clearance 0.100 m" in page
+    assert "- segment 1: contact at 6.00 s, (0.80, 0.00), clearance 0.100 m" in page
     assert "![teleop_segment1.png](teleop_segment1.png)" in page
     rows = list(csv.DictReader((out / "windows.csv").open()))
     assert [float(r["path_length_m"]) for r in rows] == pytest.approx([0.8, 0.4])

@@ -37,11 +37,12 @@ Definitions (the README's bag-evaluation section repeats them for users):
 * outcome (goals; run_metrics): collision, timeout (longer than ``--time-limit``), success
   (action result SUCCEEDED, else final distance <= ``--goal-tolerance``), aborted.
 * collision: a collision message (simulator), or a scan clearance below
-  ``--collision-distance`` (default: ``--footprint-radius``) while the robot drives
-  (odometry speed >= 0.05 m/s at that scan or in the 0.5 s before). A close return while
-  the robot stands still (someone picking it up, a person stepping close to a parked
-  robot) is a "contact at rest", reported but not a collision. Events closer than 1 s
-  apart are one event.
+  ``--collision-distance`` (default: ``--footprint-radius``) that the robot drove into: it
+  moved at least 0.025 m (0.05 m/s) in the 0.5 s before, and the closest return lies ahead
+  of that motion (within 80 degrees of it). Any other close return is a "contact",
+  reported but not a collision: the robot standing still (someone picking it up, a person
+  stepping close to a parked robot), or the return beside or behind its motion (a hand
+  reaching for it mid-run). Events closer than 1 s apart are one event.
 * near-miss: clearance below ``--footprint-radius`` + ``--near-miss-margin`` without a
   collision; consecutive scans in the zone are one event, at their smallest clearance.
 * clearance: distance from the robot centre (base frame origin) to the nearest valid scan
@@ -149,8 +150,10 @@ REST_TURN = 0.05
 MIN_STOP_S = 0.5
 """A rest shorter than this is not a stop (a reversal, a pause of the controller)."""
 DRIVING_SPEED = 0.05
-"""m/s of odometry at or within DRIVING_LOOKBACK_S before a close scan that makes it a hit."""
+"""m/s (mean over DRIVING_LOOKBACK_S) the robot must drive towards a close return for a hit."""
 DRIVING_LOOKBACK_S = 0.5
+AHEAD_DEG = 80.0
+"""A close return within this angle of the robot's motion is one it drove into."""
 EVENT_GAP_S = 1.0
 END_MARGIN_S = 0.1
 """Seconds before a goal's end where a zero command is move_base's sign-off, not a stop."""
@@ -1400,7 +1403,7 @@ def windows(
 class Event:
     t: float
     kind: str
-    """`collision`, `contact at rest`, `near-miss` or `jump`."""
+    """`collision`, `contact`, `near-miss`, `safety stop`, `jump`, `closest approach`."""
     x: float
     y: float
     value: float
@@ -1427,7 +1430,7 @@ class WindowMetrics:
     min_clearance_m: float
     near_misses: float
     collisions: float
-    contacts_at_rest: float
+    contacts: float
     stops: int
     time_at_rest_s: float
     safety_stops: float
@@ -1498,6 +1501,8 @@ class ScanClearance:
     t: np.ndarray
     clearance: np.ndarray
     """From the robot centre; inf when no valid return."""
+    bearing: np.ndarray
+    """Direction of the closest return in the base frame (rad; NaN when none)."""
     mounted: bool
     """Whether the laser's pose in the base frame came from tf."""
 
@@ -1508,6 +1513,7 @@ def scan_clearances(
     stamps = np.array([s.stamp for s in data.scans], dtype=np.float64)
     t = tb.axis("scan", stamps, np.array([s.t for s in data.scans], dtype=np.float64))
     clearance = np.full(len(data.scans), np.inf)
+    bearing = np.full(len(data.scans), np.nan)
     mounted = True
     mounts: Dict[str, Optional[Dict[int, np.ndarray]]] = {}  # one tf lookup per laser frame
     for frame in {s.frame for s in data.scans}:
@@ -1523,8 +1529,11 @@ def scan_clearances(
         elif len(points):
             points = compose(mount, np.column_stack([points, np.zeros(len(points))]))[:, :2]
         if len(points):
-            clearance[i] = float(np.min(np.hypot(points[:, 0], points[:, 1])))
-    return ScanClearance(t, clearance, mounted or not data.scans)
+            distance = np.hypot(points[:, 0], points[:, 1])
+            k = int(np.argmin(distance))
+            clearance[i] = float(distance[k])
+            bearing[i] = math.atan2(points[k, 1], points[k, 0])
+    return ScanClearance(t, clearance, bearing, mounted or not data.scans)
 
 
 def _groups(times: np.ndarray, gap: float = EVENT_GAP_S) -> List[np.ndarray]:
@@ -1535,10 +1544,17 @@ def _groups(times: np.ndarray, gap: float = EVENT_GAP_S) -> List[np.ndarray]:
     return np.split(np.arange(len(times)), cuts)
 
 
-def _driving(traj: Trajectory, t: float) -> bool:
+def _driven_into(traj: Trajectory, t: float, bearing: float) -> bool:
+    """Whether the robot drove towards a return at `bearing` (rad, base frame) at time t:
+    its displacement over the last DRIVING_LOOKBACK_S, in its own frame, points within
+    AHEAD_DEG of the return."""
     i = traj.at(t)
-    lo = int(np.searchsorted(traj.t, t - DRIVING_LOOKBACK_S, side="left"))
-    return bool(np.max(np.abs(traj.v[min(lo, i) : i + 1])) >= DRIVING_SPEED)
+    j = traj.at(t - DRIVING_LOOKBACK_S)
+    step = traj.local[i, :2] - traj.local[j, :2]
+    if math.hypot(*step) < DRIVING_SPEED * DRIVING_LOOKBACK_S or not math.isfinite(bearing):
+        return False
+    heading = math.atan2(step[1], step[0]) - traj.local[i, 2]
+    return math.cos(heading - bearing) > math.cos(math.radians(AHEAD_DEG))
 
 
 @dataclass
@@ -1660,16 +1676,16 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
             x, y = traj.world[i, 0], traj.world[i, 1]
         events.append(Event(float(hits.t[k]), "collision", float(x), float(y), math.nan))
         n_collisions += 1
-    contacts_at_rest, near = 0.0, 0.0
+    contacts, near = 0.0, 0.0
     if "scan" in data.missing:
-        for key in ("min_clearance_m", "near_misses", "contacts_at_rest"):
+        for key in ("min_clearance_m", "near_misses", "contacts"):
             na[key] = data.missing["scan"]
         min_clearance = math.nan
         if "collision" in data.missing:
             na["collisions"] = f"{data.missing['collision']} and {data.missing['scan']}"
             n_collisions = math.nan
     elif not len(scan_t):
-        for key in ("min_clearance_m", "near_misses", "contacts_at_rest"):
+        for key in ("min_clearance_m", "near_misses", "contacts"):
             na[key] = "no scan in the window"
         min_clearance = math.nan
     else:
@@ -1683,13 +1699,13 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
             best = int(k[np.argmin(clearance[k])])
             i = traj.at(scan_t[first])
             x, y = float(traj.world[i, 0]), float(traj.world[i, 1])
-            if _driving(traj, scan_t[first]):
+            if _driven_into(traj, scan_t[first], float(ctx.scans.bearing[scan_i[first]])):
                 kind = "collision"
                 n_collisions += 1
                 points.append((x, y))
             else:
-                kind = "contact at rest"
-                contacts_at_rest += 1
+                kind = "contact"
+                contacts += 1
             hit_times.extend(scan_t[k].tolist())
             events.append(
                 Event(float(scan_t[best]), kind, x, y, float(clearance[best]), int(scan_i[best]))
@@ -1765,7 +1781,7 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
         min_clearance_m=min_clearance,
         near_misses=near if "near_misses" not in na else math.nan,
         collisions=n_collisions,
-        contacts_at_rest=contacts_at_rest if "contacts_at_rest" not in na else math.nan,
+        contacts=contacts if "contacts" not in na else math.nan,
         stops=stops,
         time_at_rest_s=time_at_rest,
         safety_stops=n_safety,
@@ -1837,7 +1853,7 @@ def summarize(rows: Sequence[WindowMetrics]) -> Dict[str, Any]:
         min_clearance_m=min(clearances) if clearances else math.nan,
         near_misses=_nansum([r.near_misses for r in rows]),
         collisions=_nansum([r.collisions for r in rows]),
-        contacts_at_rest=_nansum([r.contacts_at_rest for r in rows]),
+        contacts=_nansum([r.contacts for r in rows]),
         stops=int(sum(r.stops for r in rows)),
         time_at_rest_s=float(sum(r.time_at_rest_s for r in rows)),
         safety_stops=_nansum([r.safety_stops for r in rows]),
@@ -2115,7 +2131,7 @@ _ROWS = [
     ("min_clearance_m", "min clearance (m)", "{:.3f}", False),
     ("near_misses", "near-misses", "{:.0f}", False),
     ("collisions", "collisions", "{:.0f}", False),
-    ("contacts_at_rest", "contacts at rest", "{:.0f}", False),
+    ("contacts", "contacts (not driven into)", "{:.0f}", False),
     ("stops", "stops", "{:.0f}", False),
     ("time_at_rest_s", "time at rest (s)", "{:.1f}", False),
     ("safety_stops", "safety stops", "{:.0f}", False),
@@ -2379,7 +2395,7 @@ def _draw_track(ax, ctx: Context, idx: np.ndarray, colour: str, label: str, cfg:
 
 _EVENT_STYLE = {
     "collision": ("x", "red", "collision"),
-    "contact at rest": ("P", "purple", "contact at rest"),
+    "contact": ("P", "purple", "contact (not driven into)"),
     "near-miss": ("^", "darkorange", "near-miss"),
 }
 
