@@ -46,10 +46,16 @@ def test_state_round_trip():
 
 
 def test_config_errors_name_the_key():
-    with pytest.raises(CurriculumError, match=r"unknown curriculum key.*treshold"):
+    with pytest.raises(CurriculumError, match=r"^curriculum\.treshold: unknown key"):
         CurriculumConfig.from_dict({"treshold": 0.5})
-    with pytest.raises(CurriculumError, match=r"stage 0: unknown key.*obstacles"):
+    with pytest.raises(CurriculumError, match=r"^curriculum\.stages\[0\]\.obstacles: unknown key"):
         CurriculumConfig.from_dict({"stages": [{"obstacles": 3}]})
+    with pytest.raises(
+        CurriculumError, match=r"^curriculum\.stages\[1\]\.num_static_obstacles: expected an int"
+    ):
+        CurriculumConfig.from_dict({"stages": [{}, {"num_static_obstacles": "many"}]})
+    with pytest.raises(CurriculumError, match=r"^curriculum\.window: expected an integer"):
+        CurriculumConfig.from_dict({"window": 2.5})
     with pytest.raises(CurriculumError, match="min_goal_distance <= max_goal_distance"):
         CurriculumConfig(stages=[{"min_goal_distance": 3.0, "max_goal_distance": 1.0}])
     with pytest.raises(CurriculumError, match="min_episodes >= window"):

@@ -80,12 +80,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.argv = argv
-    from training.curriculum import CurriculumError
+    from box2d_sim.config import ConfigError
     from training.d3qn import D3QNConfigError
     from training.ppo import PPOConfigError
     from training.trainer import TrainConfigError
 
-    errors = (TrainConfigError, D3QNConfigError, CurriculumError, PPOConfigError)
+    # ConfigError: every block read by the typed loader (env, curriculum, ...).
+    errors = (TrainConfigError, D3QNConfigError, ConfigError, PPOConfigError)
     try:
         return int(args.func(args))
     except errors as exc:  # one line, no traceback

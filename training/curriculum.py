@@ -13,22 +13,16 @@ from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Optional
 
+from box2d_sim.config import ConfigError, check, load_dataclass
+
 __all__ = [
     "DEFAULT_STAGES",
     "STAGE_KEYS",
     "Curriculum",
     "CurriculumConfig",
     "CurriculumError",
+    "CurriculumStage",
 ]
-
-STAGE_KEYS = (
-    "num_static_obstacles",
-    "num_moving_obstacles",
-    "min_goal_distance",
-    "max_goal_distance",
-    "arena_size",
-)
-"""Scenario parameters a stage may set (training.envs.CURRICULUM_KEYS)."""
 
 # DESIGN.md section 7's prototype: 2 -> 12 static obstacles, goals 1-2 m -> 2-6 m.
 DEFAULT_STAGES: List[Dict[str, Any]] = [
@@ -45,8 +39,46 @@ DEFAULT_STAGES: List[Dict[str, Any]] = [
 ]  # fmt: skip
 
 
-class CurriculumError(ValueError):
-    """A curriculum config is malformed."""
+class CurriculumError(ConfigError):
+    """A curriculum config is malformed, or a saved state does not fit it."""
+
+
+@dataclass
+class CurriculumStage:
+    """The scenario settings one stage may set; a key left out keeps the env's own value.
+
+    Stages travel as plain dicts (``VecNavEnv.set_curriculum``, the checkpoint's state); this
+    class is what each dict is checked against.
+    """
+
+    num_static_obstacles: Optional[int] = None
+    num_moving_obstacles: Optional[int] = None
+    min_goal_distance: Optional[float] = None
+    """[m]"""
+    max_goal_distance: Optional[float] = None
+    """[m]"""
+    arena_size: Optional[float] = None
+    """Side of the square arena [m]."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_static_obstacles", "num_moving_obstacles"):
+            count = getattr(self, name)
+            check(count is None or count >= 0, name, f"must be >= 0, got {count}")
+        check(
+            self.arena_size is None or self.arena_size > 0,
+            "arena_size",
+            f"must be > 0, got {self.arena_size}",
+        )
+        lo, hi = self.min_goal_distance, self.max_goal_distance
+        check(
+            lo is None or hi is None or 0 < lo <= hi,
+            "min_goal_distance",
+            f"need 0 < min_goal_distance <= max_goal_distance, got {lo}, {hi}",
+        )
+
+
+STAGE_KEYS = tuple(f.name for f in fields(CurriculumStage))
+"""Scenario parameters a stage may set (training.envs.CURRICULUM_KEYS)."""
 
 
 @dataclass
@@ -64,36 +96,32 @@ class CurriculumConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.stages, list) or not self.stages:
-            raise CurriculumError("curriculum stages must be a non-empty list")
+            raise CurriculumError("stages: must be a non-empty list")
+        self.stages = [dict(s) if isinstance(s, Mapping) else s for s in self.stages]
         for i, stage in enumerate(self.stages):
-            if not isinstance(stage, Mapping):
-                raise CurriculumError(f"curriculum stage {i} must be a mapping, got {stage!r}")
-            unknown = sorted(set(stage) - set(STAGE_KEYS))
-            if unknown:
-                raise CurriculumError(f"curriculum stage {i}: unknown key(s) {', '.join(unknown)}")
-            lo, hi = stage.get("min_goal_distance"), stage.get("max_goal_distance")
-            if lo is not None and hi is not None and not 0 < lo <= hi:
-                raise CurriculumError(
-                    f"curriculum stage {i}: need 0 < min_goal_distance <= max_goal_distance, "
-                    f"got {lo}, {hi}"
-                )
+            try:
+                load_dataclass(CurriculumStage, stage, f"stages[{i}]")
+            except ConfigError as exc:
+                raise CurriculumError(str(exc)) from None
         if not 0.0 < float(self.threshold) <= 1.0:
-            raise CurriculumError(f"curriculum threshold must be in (0, 1], got {self.threshold}")
+            raise CurriculumError(f"threshold: must be in (0, 1], got {self.threshold}")
         if int(self.window) < 1 or int(self.min_episodes) < int(self.window):
             raise CurriculumError(
-                f"curriculum needs window >= 1 and min_episodes >= window, got "
+                f"window: need window >= 1 and min_episodes >= window, got "
                 f"{self.window}, {self.min_episodes}"
             )
 
     @classmethod
-    def from_dict(cls, data: Optional[Mapping[str, Any]]) -> CurriculumConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise CurriculumError(f"unknown curriculum key(s): {', '.join(unknown)}")
-        if "stages" in data:
-            data["stages"] = [dict(s) if isinstance(s, Mapping) else s for s in data["stages"]]
-        return cls(**data)
+    def from_dict(
+        cls, data: Optional[Mapping[str, Any]], where: str = "curriculum"
+    ) -> CurriculumConfig:
+        """From the ``curriculum:`` block; CurriculumError names any bad key from the top."""
+        try:
+            return load_dataclass(cls, data, where)
+        except CurriculumError:
+            raise
+        except ConfigError as exc:
+            raise CurriculumError(str(exc)) from None
 
 
 class Curriculum:

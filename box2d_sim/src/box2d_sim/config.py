@@ -87,8 +87,9 @@ def load_dataclass(cls: Type[T], data: Any, where: str = "") -> T:
         text = str(exc)
         if not where or text.startswith(where):
             raise
-        # check() names the field relative to the dataclass; say where the dataclass was.
-        raise ConfigError(join_key(where, text)) from None
+        # check() names the field relative to the dataclass; say where the dataclass was,
+        # keeping the error's own class (a CurriculumError stays one).
+        raise type(exc)(join_key(where, text)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where or cls.__name__}: {exc}") from None
 
