@@ -167,3 +167,12 @@ def test_env_block_loads_and_keeps_the_sub_blocks_as_given():
 def test_every_shipped_training_config_has_a_valid_env_block(path):
     data = yaml.safe_load(path.read_text())
     NavEnvConfig.from_dict(data.get("env"), where=f"{path.name}.env")
+
+
+def test_ppo_config_checks_its_env_block_at_load_time():
+    from training.ppo import PPOConfig, PPOConfigError
+
+    with pytest.raises(PPOConfigError, match=r"^env\.reward\.arival: unknown key"):
+        PPOConfig.from_dict({"env": {"reward": {"arival": 1.0}}})
+    with pytest.raises(PPOConfigError, match=r"^env\.sim\.lidar_beams: expected an integer"):
+        PPOConfig.from_dict({"env": {"sim": {"lidar_beams": "many"}}})

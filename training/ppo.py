@@ -287,6 +287,12 @@ class PPOConfig:
             if not isinstance(getattr(self, name), Mapping):
                 raise PPOConfigError(f"{name} must be a mapping, got {getattr(self, name)!r}")
             setattr(self, name, dict(getattr(self, name)))
+        from training.envs import NavEnvConfig  # lazily, like make_scan_vec_env
+
+        try:  # now, naming the key, not when the first env is built
+            NavEnvConfig.from_dict(self.env, where="env")
+        except ValueError as exc:
+            raise PPOConfigError(str(exc)) from None
         if not isinstance(self.run_dir, str) or not self.run_dir:
             raise PPOConfigError(f"run_dir must be a non-empty string, got {self.run_dir!r}")
 
