@@ -176,3 +176,26 @@ def test_ppo_config_checks_its_env_block_at_load_time():
         PPOConfig.from_dict({"env": {"reward": {"arival": 1.0}}})
     with pytest.raises(PPOConfigError, match=r"^env\.sim\.lidar_beams: expected an integer"):
         PPOConfig.from_dict({"env": {"sim": {"lidar_beams": "many"}}})
+
+
+# ------------------------------------------------------- blocks that travel in checkpoints
+
+
+def test_planner_blocks_name_a_bad_key_with_their_own_error_class():
+    from drl_local_planner.actions import ActionTable, ActionTableError
+    from drl_local_planner.architecture import ArchitectureConfig
+    from drl_local_planner.costmap import CostmapConfig, CostmapError
+    from drl_local_planner.observation import ObservationConfig, ObservationError
+
+    with pytest.raises(ActionTableError, match=r"^action_table\.w_values: required key"):
+        ActionTable.from_dict({"v_values": [0.1]})
+    with pytest.raises(ActionTableError, match=r"^action_table\.v_values\[1\]: expected a num"):
+        ActionTable.from_dict({"v_values": [0.1, "fast"], "w_values": [0.0]})
+    with pytest.raises(ObservationError, match=r"^observation\.size: expected an integer"):
+        ObservationConfig.from_dict({"size": "big"})
+    with pytest.raises(CostmapError, match=r"^costmap\.resolution: expected a number"):
+        CostmapConfig.from_dict({"resolution": True})
+    with pytest.raises(ConfigError, match=r"^architecture\.hparams\.hidden: expected an integer"):
+        ArchitectureConfig.from_dict({"hidden": 1.5})
+    with pytest.raises(ConfigError, match=r"^architecture\.hparams\.depth: unknown key"):
+        ArchitectureConfig.from_dict({"depth": 3})

@@ -579,7 +579,7 @@ def test_config_from_dict():
     cm = LocalCostmap(cfg)
     assert (cm.width, cm.height) == (80, 60)
     assert cm.costs.shape == (60, 80)
-    with pytest.raises(CostmapError, match="unknown costmap parameter 'widht'"):
+    with pytest.raises(CostmapError, match=r"^costmap\.widht: unknown key"):
         CostmapConfig.from_dict({"widht": 4.0})
 
 

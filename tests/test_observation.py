@@ -54,7 +54,7 @@ def test_action_table_is_v_major_and_matches_the_paper():
 def test_action_table_errors():
     with pytest.raises(ActionTableError, match=r"outside 0\.\.27"):
         ActionTable().command(28)
-    with pytest.raises(ActionTableError, match="unknown action table key"):
+    with pytest.raises(ActionTableError, match=r"^action_table\.x: unknown key"):
         ActionTable.from_dict({"v_values": [0.1], "w_values": [0.0], "x": 1})
     with pytest.raises(ActionTableError, match="w_values must be finite"):
         ActionTable(w_values=[0.0, float("nan")])
@@ -333,7 +333,7 @@ def test_config_validation(kwargs, match):
 def test_config_dict_round_trip_and_unknown_key():
     cfg = ObservationConfig(lookahead=2.5, footprint=[[0.2, 0.1], [0.2, -0.1], [-0.2, 0.0]])
     assert ObservationConfig.from_dict(cfg.to_dict()) == cfg
-    with pytest.raises(ObservationError, match=r"unknown observation config key.*lookahed"):
+    with pytest.raises(ObservationError, match=r"^observation\.lookahed: unknown key"):
         ObservationConfig.from_dict({"lookahed": 2.0})
 
 

@@ -244,7 +244,7 @@ def _rewrite(path, edit):
             lambda p: p["state_dict"].__setitem__("value.bias", torch.tensor([float("nan")])),
             "value.bias holds NaN",
         ),
-        (lambda p: p["observation"].__setitem__("colour", 1), "unknown observation config key"),
+        (lambda p: p["observation"].__setitem__("colour", 1), r"observation\.colour: unknown key"),
         (
             lambda p: p["architecture"]["hparams"].__setitem__("n_actions", 5),
             "has 28 actions, the network outputs 5",

@@ -16,6 +16,8 @@ from typing import Any, Dict, List, Mapping, Tuple
 
 import numpy as np
 
+from box2d_sim.config import ConfigError, load_dataclass
+
 __all__ = [
     "PAPER_V_VALUES",
     "PAPER_W_VALUES",
@@ -101,13 +103,14 @@ class ActionTable:
         return {"v_values": list(self.v_values), "w_values": list(self.w_values)}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> ActionTable:
-        if not isinstance(data, Mapping):
-            raise ActionTableError(f"action table must be a mapping, got {type(data).__name__}")
-        unknown = sorted(set(data) - {"v_values", "w_values"})
-        if unknown:
-            raise ActionTableError(f"unknown action table key(s): {', '.join(unknown)}")
+    def from_dict(cls, data: Mapping[str, Any], where: str = "action_table") -> ActionTable:
+        """From a checkpoint header: both lists must be stated (a stored table that fell back
+        to the defaults would hide which actions a network was trained on)."""
+        try:
+            table = load_dataclass(cls, data, where)
+        except ConfigError as exc:
+            raise ActionTableError(str(exc)) from None
         missing = sorted({"v_values", "w_values"} - set(data))
         if missing:
-            raise ActionTableError(f"action table lacks key(s): {', '.join(missing)}")
-        return cls(v_values=data["v_values"], w_values=data["w_values"])
+            raise ActionTableError(f"{where}.{missing[0]}: required key is missing")
+        return table

@@ -38,6 +38,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from box2d_sim.config import ConfigError, load_dataclass
+
 __all__ = [
     "FREE_SPACE",
     "INSCRIBED",
@@ -260,13 +262,12 @@ class CostmapConfig:
         return points
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> CostmapConfig:
-        """Build from a YAML/rosparam mapping; an unknown key is an error that names it."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in values:
-            if key not in known:
-                raise CostmapError(f"unknown costmap parameter {key!r}")
-        return cls(**dict(values))
+    def from_dict(cls, values: Mapping[str, Any], where: str = "costmap") -> CostmapConfig:
+        """Build from a YAML/rosparam mapping; an unknown key or bad value names the key."""
+        try:
+            return load_dataclass(cls, values, where)
+        except ConfigError as exc:
+            raise CostmapError(str(exc)) from None
 
     @property
     def width_cells(self) -> int:

@@ -47,6 +47,8 @@ from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from box2d_sim.config import ConfigError, load_dataclass
+
 __all__ = [
     "Observation",
     "ObservationBuilder",
@@ -152,16 +154,12 @@ class ObservationConfig:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> ObservationConfig:
-        if not isinstance(data, Mapping):
-            raise ObservationError(
-                f"observation config must be a mapping, got {type(data).__name__}"
-            )
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ObservationError(f"unknown observation config key(s): {', '.join(unknown)}")
-        return cls(**dict(data))
+    def from_dict(cls, data: Mapping[str, Any], where: str = "observation") -> ObservationConfig:
+        """From a YAML block or a checkpoint header; ObservationError names a bad key."""
+        try:
+            return load_dataclass(cls, data, where)
+        except ConfigError as exc:
+            raise ObservationError(str(exc)) from None
 
 
 @dataclass(frozen=True)
