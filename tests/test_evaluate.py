@@ -337,3 +337,23 @@ def test_learned_planners_agree_through_both_transports_on_a_suite(
         ros_master, planners, [ev.generated_set("static", ev.TEST_SEED, 2)], tmp_path
     )
     assert_agree(out)
+
+
+def test_a_small_world_without_random_pairs_loads_and_takes_a_given_task(tmp_path):
+    """A valid world with no random start/goal pair 1-8 m apart used to fail to load."""
+    from box2d_sim.simulation import Simulation, SimulationConfig
+
+    model = ROOT / "box2d_sim/models/robot.model.yaml"
+    world = tmp_path / "closet.world.yaml"
+    world.write_text(
+        "bounds: [0.0, 0.0, 1.2, 1.2]\n"
+        f"robots:\n  - {{name: robot, model: {model}, pose: [0.4, 0.6, 0.0]}}\n"
+    )
+    sim = Simulation(SimulationConfig(world_file=str(world)))
+    assert sim.robot_pose()[:2] == pytest.approx((0.4, 0.6))
+    episode = sim.reset(seed=1, start=(0.4, 0.6, 0.0), goal=(0.9, 0.6))
+    assert episode.goal == (0.9, 0.6) and sim.robot_pose()[:2] == pytest.approx((0.4, 0.6))
+    with pytest.raises(Exception, match="no start and goal"):
+        sim.reset(seed=2)  # a random pair is still asked for, and there is none
+    with pytest.raises(Exception, match=r"~start_pose is for a world file"):
+        Simulation(SimulationConfig(generate=True, start_pose=[1.0, 1.0, 0.0]))

@@ -420,3 +420,58 @@ def test_random_messages_on_every_input_never_break_the_limits(planner, rospy_cl
     client.cancel_all_goals()
     pubs["updates"].unregister()
     pubs["goal"].unregister()
+
+
+@pytest.mark.parametrize("kind", ["dwa", "vfh", "ppo"])
+def test_the_node_hosts_every_planner_behind_the_same_action_server(ros_nodes, rospy_client, kind):
+    """`_planner:=dwa|vfh|ppo`: the same action server, topics and safety layer; the scan
+    planners read `scan` and stop when it goes stale."""
+    import actionlib
+    from move_base_msgs.msg import MoveBaseAction
+    from sensor_msgs.msg import LaserScan
+
+    rospy_client.set_param("/use_sim_time", False)
+    ns = ros_nodes.namespace
+    robot = FakeRobot(rospy_client, ns)
+    scan_pub = rospy_client.Publisher(f"{ns}/scan", LaserScan, queue_size=1)
+    stop_scan = threading.Event()
+
+    def publish_scans():
+        while not stop_scan.is_set():
+            scan = LaserScan()
+            scan.header.stamp, scan.header.frame_id = rospy_client.Time.now(), "base_link"
+            scan.angle_min, scan.angle_max = -math.pi / 2, math.pi / 2
+            scan.angle_increment = math.pi / 359
+            scan.range_min, scan.range_max = 0.05, 10.0
+            scan.ranges = [math.inf] * 360
+            scan_pub.publish(scan)
+            time.sleep(0.1)
+
+    scanner = threading.Thread(target=publish_scans, daemon=True)
+    scanner.start()
+    process = ros_nodes.rosrun(
+        "drl_local_planner",
+        "planner_node",
+        f"/tf:={ns}/tf",
+        f"/tf_static:={ns}/tf_static",
+        f"_planner:={kind}",
+    )
+    try:
+        client = actionlib.SimpleActionClient(f"{ns}/move_base", MoveBaseAction)
+        deadline = time.monotonic() + 60
+        while not client.wait_for_server(rospy_client.Duration(0.5)):
+            assert process.alive() and time.monotonic() < deadline, process.log()
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: any(c.linear.x > 0.05 for c in robot.cmds), 20.0, "motion", process)
+        if kind in ("vfh", "ppo"):
+            stop_scan.set()
+            scanner.join(timeout=2.0)
+            time.sleep(1.0)  # the 0.5 s scan timeout, then at least one more period
+            recent = robot.cmds[-3:]
+            assert all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in recent)
+            assert "scan" in process.log()
+        client.cancel_all_goals()
+    finally:
+        stop_scan.set()
+        robot.close()
+        scan_pub.unregister()
