@@ -19,10 +19,14 @@ from drl_local_planner.processes import (
 )
 
 # A parent that forks a child which keeps running after the parent has exited, the way
-# `rosbag record`'s wrapper leaves the recorder behind.
+# `rosbag record`'s wrapper leaves the recorder behind; this child even ignores SIGINT.
 LEAVES_A_GRANDCHILD = """
 import os, signal, subprocess, sys, time
-subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+stubborn = (
+    "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "print('ignoring SIGINT', flush=True); time.sleep(60)"
+)
+subprocess.Popen([sys.executable, "-c", stubborn])
 print("started", flush=True)
 signal.signal(signal.SIGINT, lambda *_: sys.exit(3))
 time.sleep(60)
@@ -40,11 +44,14 @@ def test_stop_takes_down_the_whole_group_and_keeps_the_log(tmp_path):
     process = ManagedProcess(
         "parent", [sys.executable, "-c", LEAVES_A_GRANDCHILD], {}, tmp_path / "parent.log"
     )
-    _wait(lambda: "started" in process.log())
-    _wait(lambda: len(group_members(process.pid)) == 2)
-    assert process.stop(timeout=5.0) == 3  # SIGINT first: the child's own handler ran
+    _wait(lambda: "started" in process.log() and "ignoring SIGINT" in process.log())
+    assert len(group_members(process.pid)) == 2
+    started = time.monotonic()
+    assert process.stop(timeout=1.0) == 3  # SIGINT first: the parent's own handler ran
+    # The grandchild outlived the SIGINT and was killed once the timeout was up.
     assert group_members(process.pid) == []
-    assert process.log_tail(1) == "started"
+    assert 1.0 <= time.monotonic() - started < 5.0
+    assert sorted(process.log_tail(2).splitlines()) == ["ignoring SIGINT", "started"]
     # Once stopped, the group id may be reused by someone else: stop() signals nothing more.
     assert process.stop() == 3
 

@@ -166,6 +166,10 @@ class ManagedProcess:
             os.killpg(self.popen.pid, signal.SIGKILL)
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.popen.wait(timeout=timeout)
+        # SIGKILL takes effect asynchronously: a grandchild may still show for a moment.
+        killed_by = time.monotonic() + 1.0
+        while group_members(self.popen.pid) and time.monotonic() < killed_by:
+            time.sleep(0.01)
         with contextlib.suppress(ValueError, OSError):
             self._log.close()
         # Only now: a stop cut short (Ctrl-C while waiting) must be able to run again.
