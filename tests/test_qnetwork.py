@@ -457,6 +457,7 @@ def test_the_numpy_path_imports_without_torch():
         import drl_local_planner.checkpoint
         import drl_local_planner.numpy_qnetwork
         import drl_local_planner.q_policy
+        import drl_local_planner.planner_node  # the node a robot runs, all its imports
         assert a.parameter_count() == 2562237
         try:
             import drl_local_planner.qnetwork
