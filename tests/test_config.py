@@ -85,6 +85,16 @@ def test_config_error_is_a_value_error():
         load_dataclass(_Limits, {"x": 1}, "limits")
 
 
+def test_a_module_gets_its_own_error_class_with_the_same_message():
+    class LimitsError(ValueError):
+        pass
+
+    with pytest.raises(LimitsError, match=r"^limits\.speed: expected a number"):
+        load_dataclass(_Limits, {"speed": "fast"}, "limits", error=LimitsError)
+    with pytest.raises(LimitsError, match=r"^limits\.speed: must be > 0$"):
+        load_dataclass(_Limits, {"speed": -1.0}, "limits", error=LimitsError)
+
+
 def test_a_required_key_is_named():
     @dataclass
     class _Required:

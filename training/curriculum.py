@@ -99,10 +99,7 @@ class CurriculumConfig:
             raise CurriculumError("stages: must be a non-empty list")
         self.stages = [dict(s) if isinstance(s, Mapping) else s for s in self.stages]
         for i, stage in enumerate(self.stages):
-            try:
-                load_dataclass(CurriculumStage, stage, f"stages[{i}]")
-            except ConfigError as exc:
-                raise CurriculumError(str(exc)) from None
+            load_dataclass(CurriculumStage, stage, f"stages[{i}]", error=CurriculumError)
         if not 0.0 < float(self.threshold) <= 1.0:
             raise CurriculumError(f"threshold: must be in (0, 1], got {self.threshold}")
         if int(self.window) < 1 or int(self.min_episodes) < int(self.window):
@@ -116,12 +113,7 @@ class CurriculumConfig:
         cls, data: Optional[Mapping[str, Any]], where: str = "curriculum"
     ) -> CurriculumConfig:
         """From the ``curriculum:`` block; CurriculumError names any bad key from the top."""
-        try:
-            return load_dataclass(cls, data, where)
-        except CurriculumError:
-            raise
-        except ConfigError as exc:
-            raise CurriculumError(str(exc)) from None
+        return load_dataclass(cls, data, where, error=CurriculumError)
 
 
 class Curriculum:

@@ -46,7 +46,9 @@ def join_key(where: str, key: str) -> str:
     return f"{where}{key}" if where.endswith(("~", "/")) else f"{where}.{key}"
 
 
-def load_dataclass(cls: Type[T], data: Any, where: str = "") -> T:
+def load_dataclass(
+    cls: Type[T], data: Any, where: str = "", error: Type[Exception] = ConfigError
+) -> T:
     """Build dataclass `cls` from the mapping `data`; errors are ConfigError naming the key.
 
     `where` names the mapping (``~`` for private rosparams, a file name, ``env.sim``); every
@@ -56,7 +58,19 @@ def load_dataclass(cls: Type[T], data: Any, where: str = "") -> T:
     ``None`` for `data` means "all defaults". An error from the dataclass' ``__post_init__``
     is re-raised as ConfigError with `where` in front, unless its message already starts
     with `where` (a node that writes ``~backend must be ...`` itself).
+
+    `error` is the class raised instead, with the same message, for a module that has its own
+    (``ObservationConfig.from_dict`` raises ObservationError).
     """
+    try:
+        return _load(cls, data, where)
+    except ConfigError as exc:
+        if isinstance(exc, error):
+            raise
+        raise error(str(exc)) from None
+
+
+def _load(cls: Type[T], data: Any, where: str) -> T:
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
     if data is None:
@@ -121,7 +135,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
                 continue
         raise ConfigError(f"{where}: {_describe(value)} fits none of {options}")
     if dataclasses.is_dataclass(tp):
-        return load_dataclass(tp, value, where)
+        return _load(tp, value, where)
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {_describe(value)}")

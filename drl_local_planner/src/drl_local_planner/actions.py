@@ -16,7 +16,7 @@ from typing import Any, Dict, List, Mapping, Tuple
 
 import numpy as np
 
-from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.config import load_dataclass
 
 __all__ = [
     "PAPER_V_VALUES",
@@ -106,10 +106,7 @@ class ActionTable:
     def from_dict(cls, data: Mapping[str, Any], where: str = "action_table") -> ActionTable:
         """From a checkpoint header: both lists must be stated (a stored table that fell back
         to the defaults would hide which actions a network was trained on)."""
-        try:
-            table = load_dataclass(cls, data, where)
-        except ConfigError as exc:
-            raise ActionTableError(str(exc)) from None
+        table = load_dataclass(cls, data, where, error=ActionTableError)
         missing = sorted({"v_values", "w_values"} - set(data))
         if missing:
             raise ActionTableError(f"{where}.{missing[0]}: required key is missing")

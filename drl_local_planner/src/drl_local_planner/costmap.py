@@ -38,7 +38,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.config import load_dataclass
 
 __all__ = [
     "FREE_SPACE",
@@ -264,10 +264,7 @@ class CostmapConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], where: str = "costmap") -> CostmapConfig:
         """Build from a YAML/rosparam mapping; an unknown key or bad value names the key."""
-        try:
-            return load_dataclass(cls, values, where)
-        except ConfigError as exc:
-            raise CostmapError(str(exc)) from None
+        return load_dataclass(cls, values, where, error=CostmapError)
 
     @property
     def width_cells(self) -> int:

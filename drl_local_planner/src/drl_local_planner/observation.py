@@ -47,7 +47,7 @@ from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.config import load_dataclass
 
 __all__ = [
     "Observation",
@@ -156,10 +156,7 @@ class ObservationConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "observation") -> ObservationConfig:
         """From a YAML block or a checkpoint header; ObservationError names a bad key."""
-        try:
-            return load_dataclass(cls, data, where)
-        except ConfigError as exc:
-            raise ObservationError(str(exc)) from None
+        return load_dataclass(cls, data, where, error=ObservationError)
 
 
 @dataclass(frozen=True)
