@@ -787,6 +787,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error(str(exc))
     noise = [float(x) for x in args.noise.split(",")]
     safety = not args.no_safety
+    code = git_commit()  # at the start: the code that ran, whatever changes during the run
     print(format_title(args.transport, safety))
     print(HEADER)
     records: Dict[Tuple[str, str, float], List[Dict[str, Any]]] = {}
@@ -818,7 +819,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.json:
         payload = {
             "command": ["python", "-m", "training.evaluate", *(argv or sys.argv[1:])],
-            "code": git_commit(),
+            "code": code,
             "rows": [json_row(r) for r in rows],
             "tasks": [
                 {"method": name, "set": set_name, "noise_std": level, **record}
