@@ -89,6 +89,7 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from box2d_sim import pose2d
 from drl_local_planner.run_metrics import goal_outcome, goal_success, path_length, summarize_goals
 
 __all__ = [
@@ -405,21 +406,12 @@ class TransformTree:
 
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise a * b for (N, 3) 2-D poses (x, y, yaw): b expressed in a's parent frame."""
-    a, b = np.atleast_2d(a), np.atleast_2d(b)
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.column_stack(
-        [
-            a[:, 0] + c * b[:, 0] - s * b[:, 1],
-            a[:, 1] + s * b[:, 0] + c * b[:, 1],
-            np.arctan2(np.sin(a[:, 2] + b[:, 2]), np.cos(a[:, 2] + b[:, 2])),
-        ]
-    )
+    return pose2d.compose(np.atleast_2d(a), np.atleast_2d(b))
 
 
 def invert(a: np.ndarray) -> np.ndarray:
-    a = np.atleast_2d(a)
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.column_stack([-c * a[:, 0] - s * a[:, 1], s * a[:, 0] - c * a[:, 1], -a[:, 2]])
+    """Row-wise inverse of (N, 3) 2-D poses."""
+    return pose2d.invert(np.atleast_2d(a))
 
 
 @dataclass
@@ -475,7 +467,7 @@ def _stamp(header: Any) -> float:
 
 
 def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return pose2d.yaw_from_quaternion(q)
 
 
 def _grid(msg: Any, t: float) -> GridData:
@@ -510,7 +502,7 @@ def _fields(header: bytes) -> Dict[str, bytes]:
     while pos + 4 <= len(header):
         (size,) = struct.unpack_from("<I", header, pos)
         name, _, value = header[pos + 4 : pos + 4 + size].partition(b"=")
-        out[name.decode("ascii", "replace")] = value
+        out[name.decode("ascii", "replace")] = value  # novermin (bytes, not str)
         pos += 4 + size
     return out
 
@@ -542,7 +534,7 @@ def _salvage(path: Path) -> Iterator[Tuple[str, str, str, int, bytes]]:
         for header, data in _records(f):
             if header.get("op") != bytes([_RECORD_CHUNK]):
                 continue
-            compression = header.get("compression", b"none").decode()
+            compression = header.get("compression", b"none").decode()  # novermin (bytes, not str)
             try:
                 if compression == "bz2":
                     data = bz2.decompress(data)
@@ -558,9 +550,9 @@ def _salvage(path: Path) -> Iterator[Tuple[str, str, str, int, bytes]]:
                     conn = _fields(payload)
                     (cid,) = struct.unpack("<I", inner["conn"])
                     connections[cid] = (
-                        inner["topic"].decode(),
-                        conn["type"].decode(),
-                        conn.get("message_definition", b"").decode(),
+                        inner["topic"].decode(),  # novermin (bytes, not str)
+                        conn["type"].decode(),  # novermin (bytes, not str)
+                        conn.get("message_definition", b"").decode(),  # novermin (bytes, not str)
                     )
                 elif op == bytes([_RECORD_MSG]):
                     (cid,) = struct.unpack("<I", inner["conn"])
