@@ -98,6 +98,7 @@ import numpy as np
 import torch
 import yaml
 
+from drl_local_planner.fileio import atomic_open, atomic_write_text
 from training.curriculum import Curriculum, CurriculumConfig
 from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at
 from training.replay import PrioritizedReplay
@@ -537,14 +538,13 @@ class TrainingRun:
         shutil.rmtree(tmp, ignore_errors=True)
         os.makedirs(tmp)
         self._export(os.path.join(tmp, "model.pt"), "float32")
-        buffer = io.BytesIO()
-        torch.save(self._state(), buffer)
-        _atomic_write_bytes(os.path.join(tmp, "state.pt"), buffer.getvalue())
+        with atomic_open(os.path.join(tmp, "state.pt")) as f:
+            torch.save(self._state(), f)
         self.replay.save(os.path.join(tmp, "replay.npz"))
         final = os.path.join(root, name)
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
-        _atomic_write_bytes(os.path.join(root, "latest"), name.encode("utf-8"))
+        atomic_write_text(os.path.join(root, "latest"), name)
         kept = sorted(n for n in os.listdir(root) if n.startswith("step_"))
         for old in kept[: -self.cfg.keep_checkpoints]:
             shutil.rmtree(os.path.join(root, old), ignore_errors=True)
@@ -764,7 +764,7 @@ class RunRecord:
     def _write(self) -> None:
         text = "# written by training.trainer at each start, checkpoint and end; do not edit\n"
         text += yaml.safe_dump(self.data, sort_keys=False)
-        _atomic_write_bytes(self.path, text.encode("utf-8"))
+        atomic_write_text(self.path, text)
 
 
 def _describe_call(command: str, cfg: TrainConfig) -> Dict[str, Any]:
@@ -830,15 +830,6 @@ def _model_metadata(folder: str) -> Optional[Dict[str, Any]]:
 # --------------------------------------------------------------------------- files
 
 
-def _atomic_write_bytes(path: str, data: bytes) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _latest_checkpoint(run_dir: str) -> Optional[str]:
     pointer = os.path.join(run_dir, "checkpoints", "latest")
     if not os.path.exists(pointer):
@@ -854,9 +845,8 @@ def _latest_checkpoint(run_dir: str) -> Optional[str]:
 def _export_model(path: str, agent: D3QNAgent, cfg: TrainConfig, env: Any, meta: Dict, dtype: str):
     net = agent.online
     if not hasattr(net, "arch"):  # a stand-in network (tests): plain state dict
-        buffer = io.BytesIO()
-        torch.save({k: v.to(getattr(torch, dtype)) for k, v in net.state_dict().items()}, buffer)
-        _atomic_write_bytes(path, buffer.getvalue())
+        with atomic_open(path) as f:
+            torch.save({k: v.to(getattr(torch, dtype)) for k, v in net.state_dict().items()}, f)
         return
     from drl_local_planner.actions import ActionTable
     from drl_local_planner.observation import ObservationConfig
@@ -882,7 +872,7 @@ def _cut_csv(path: str, step: int) -> None:
     kept = rows[:1] + [r for r in rows[1:] if int(r[0]) <= step]
     out = io.StringIO()
     csv.writer(out).writerows(kept)
-    _atomic_write_bytes(path, out.getvalue().encode("utf-8"))
+    atomic_write_text(path, out.getvalue())
 
 
 def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
