@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Dict, List, Mapping, Optional
 
 from box2d_sim.config import ConfigError, check, load_dataclass
+from box2d_sim.scenario import FAMILIES
 
 __all__ = [
     "DEFAULT_STAGES",
@@ -59,6 +60,8 @@ class CurriculumStage:
     """[m]"""
     arena_size: Optional[float] = None
     """Side of the square arena [m]."""
+    family: Optional[str] = None
+    """World family of the scenario generator (box2d_sim.scenario.FAMILIES)."""
 
     def __post_init__(self) -> None:
         for name in ("num_static_obstacles", "num_moving_obstacles"):
@@ -68,6 +71,11 @@ class CurriculumStage:
             self.arena_size is None or self.arena_size > 0,
             "arena_size",
             f"must be > 0, got {self.arena_size}",
+        )
+        check(
+            self.family is None or self.family in FAMILIES,
+            "family",
+            f"must be one of {', '.join(FAMILIES)}, got {self.family!r}",
         )
         lo, hi = self.min_goal_distance, self.max_goal_distance
         check(

@@ -44,6 +44,7 @@ CURRICULUM_KEYS = (
     "min_goal_distance",
     "max_goal_distance",
     "arena_size",
+    "family",
 )
 
 
@@ -245,6 +246,7 @@ class InProcessNavEnv(NavEnvBase):
             min_goal_distance=params.get("min_goal_distance"),
             max_goal_distance=params.get("max_goal_distance"),
             arena_size=params.get("arena_size"),
+            family=params.get("family"),
             start=task.get("start"),
             goal=task.get("goal"),
         )

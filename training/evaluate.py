@@ -12,6 +12,14 @@ Tasks:
   `static`: 12 static obstacles, goals 2-6 m away (the paper's count is 10 worlds x 12
   obstacles x 200 tasks; here every task is its own world, so 2000 seeds match it); `moving`:
   the same with 4 people walking among them;
+- the world-family sets (box2d_sim.scenario.FAMILIES, goals 2-6 m): `posts` (dense thin posts
+  and table legs), `office` (corridors, doors, rooms), `warehouse` (racks, aisles, pallets),
+  `traps` (U-traps and narrow passages across the way), each also as `<family>_moving` with
+  4 people (people walk through walls and racks: they are targets, not agents).
+  **Held out:** `posts` and `office` are never trained on. No training stage, family mix or
+  validation set (`eval_sets`) may use them; they are test sets only, like the hand-made
+  `training/suites/cafeteria.yaml` and `office.yaml`. `clutter` (the `static` and `moving`
+  sets), `warehouse` and `traps` are the training families;
 - or a task suite (`--suite FILE`, YAML, see `load_suite`): fixed worlds with a fixed start and
   goal, e.g. `training/suites/*.yaml`; generated sets can be written as suites too.
 
@@ -74,6 +82,18 @@ TEST_SETS = {
         "num_moving_obstacles": 4,
         "min_goal_distance": 2.0,
         "max_goal_distance": 6.0,
+    },
+    # One set per world family, without and with people; posts and office are held out of
+    # training (module docstring).
+    **{
+        f"{family}{suffix}": {
+            "family": family,
+            "num_moving_obstacles": people,
+            "min_goal_distance": 2.0,
+            "max_goal_distance": 6.0,
+        }
+        for family in ("posts", "office", "warehouse", "traps")
+        for suffix, people in (("", 0), ("_moving", 4))
     },
 }
 

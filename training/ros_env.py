@@ -388,6 +388,7 @@ class RosBridgeNavEnv(NavEnvBase):
             min_goal_distance=params.get("min_goal_distance", 0.0),
             max_goal_distance=params.get("max_goal_distance", 0.0),
             arena_size=params.get("arena_size", 0.0),
+            family=params.get("family") or "",
             **_task_request(task),
         )
         if not answer.success:

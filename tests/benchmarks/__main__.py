@@ -13,13 +13,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tests.benchmarks import bench_planner, bench_sim, bench_training
+from tests.benchmarks import bench_families, bench_planner, bench_sim, bench_training
 from tests.rosgraph_harness import RosGraph
 
 SUITES = {
     "sim": bench_sim.run,
     "planner": bench_planner.run,
     "training": bench_training.run,
+    "families": bench_families.run,
 }
 
 

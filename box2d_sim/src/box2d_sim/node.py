@@ -145,6 +145,7 @@ class SimNode:
             "min_goal_distance": req.min_goal_distance if req.min_goal_distance > 0 else None,
             "max_goal_distance": req.max_goal_distance if req.max_goal_distance > 0 else None,
             "arena_size": req.arena_size if req.arena_size > 0 else None,
+            "family": req.family or None,
         }
         seed: Optional[int] = req.seed if req.seed >= 0 else None
         if req.use_start:

@@ -1,4 +1,11 @@
-"""Seeded random scenarios with curriculum knobs (obstacle count, start-goal distance).
+"""Seeded random scenarios with curriculum knobs (world family, obstacle count, start-goal
+distance, people).
+
+Families (`ScenarioConfig.family`, one of FAMILIES): `clutter` (the default) lays out
+`num_static` random boxes and circles; `posts`, `office`, `warehouse` and `traps` are
+layouts with their own knobs (`box2d_sim.families`). People (`num_moving`) walk in any of
+them. A seed gives the same world in every run, and `clutter` gives the worlds it gave
+before the other families existed.
 
 A scenario is only returned when its start and goal are joined by a path the robot's
 footprint fits through: the static world is rasterised, dilated by the footprint radius
@@ -8,18 +15,43 @@ component. Moving obstacles are ignored for that check; they do not stay anywher
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Optional, Tuple
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
 
 import cv2
 import numpy as np
 
 from box2d_sim.errors import ScenarioError
+from box2d_sim.families import (
+    Layout,
+    OfficeConfig,
+    PostsConfig,
+    TrapsConfig,
+    WarehouseConfig,
+    lay_out_office,
+    lay_out_posts,
+    lay_out_traps,
+    lay_out_warehouse,
+)
 from box2d_sim.plugins import MovingObstacles, MovingObstaclesConfig
 from box2d_sim.world import RobotModel, World
 
-__all__ = ["Scenario", "ScenarioConfig", "generate_scenario", "sample_start_goal"]
+__all__ = [
+    "FAMILIES",
+    "OfficeConfig",
+    "PostsConfig",
+    "Scenario",
+    "ScenarioConfig",
+    "TrapsConfig",
+    "WarehouseConfig",
+    "generate_scenario",
+    "sample_start_goal",
+]
+
+FAMILIES = ("clutter", "posts", "office", "warehouse", "traps")
+"""World families of the generator; `clutter` is the default and today's worlds."""
 
 _WALL_THICKNESS = 0.1
 # Extra clearance around the footprint for start and goal cells (raster rounding).
@@ -44,6 +76,14 @@ class ScenarioConfig:
     moving_speed: Tuple[float, float] = (0.3, 1.0)
     grid_resolution: float = 0.05  # raster used for the path check
     physics_hz: float = 50.0
+    family: str = "clutter"
+    """One of FAMILIES. `clutter`: num_static boxes and circles of static_size; the other
+    families lay out their own obstacles from their knobs below (num_static and
+    static_size unused)."""
+    posts: PostsConfig = field(default_factory=PostsConfig)
+    office: OfficeConfig = field(default_factory=OfficeConfig)
+    warehouse: WarehouseConfig = field(default_factory=WarehouseConfig)
+    traps: TrapsConfig = field(default_factory=TrapsConfig)
 
 
 @dataclass
@@ -53,6 +93,9 @@ class Scenario:
     start: Tuple[float, float, float]
     goal: Tuple[float, float]
     world_id: str
+    features: Dict[str, List[Tuple[float, ...]]] = field(default_factory=dict)
+    """What a family's layout placed (doors, aisles, traps, ...; see families.Layout);
+    empty for clutter."""
 
 
 def _validate(cfg: ScenarioConfig, model: RobotModel) -> None:
@@ -93,16 +136,64 @@ def _validate(cfg: ScenarioConfig, model: RobotModel) -> None:
             f"a {cfg.arena_size} m arena is too small for min_goal_distance "
             f"{cfg.min_goal_distance} (at most {inner * math.sqrt(2.0):.2f} m fits)"
         )
+    if cfg.family not in FAMILIES:
+        fail(f"family must be one of {', '.join(FAMILIES)}, got {cfg.family!r}")
+    if cfg.family != "clutter":
+        _validate_family(cfg, model, fail)
+
+
+def _validate_family(cfg: ScenarioConfig, model: RobotModel, fail) -> None:
+    knobs = getattr(cfg, cfg.family)
+    for knob in dataclasses.fields(knobs):
+        value = getattr(knobs, knob.name)
+        name = f"{cfg.family}.{knob.name}"
+        if isinstance(value, tuple):
+            lo, hi = value
+            least = 0 if isinstance(lo, int) else 1e-9
+            if not least <= lo <= hi:
+                fail(f"{name} needs {'0 <=' if least == 0 else '0 <'} min <= max, got {value}")
+        elif knob.name.endswith("_prob"):
+            if not 0.0 <= value <= 1.0:
+                fail(f"{name} must be in [0, 1], got {value}")
+        elif not value >= 0.0:
+            fail(f"{name} must be >= 0, got {value}")
+    a = cfg.arena_size
+    if cfg.family == "office":
+        oc = cfg.office
+        need = max(
+            2.0 * oc.min_room_depth + oc.corridor_width[1],
+            2.0 * oc.room_width[0] + oc.corridor_width[1] if oc.cross_corridor_prob > 0 else 0.0,
+        )
+        if a < need:
+            fail(f"office: a {a:g} m arena is too small for its rooms and corridors ({need:g} m)")
+    elif cfg.family == "warehouse":
+        wc = cfg.warehouse
+        need = wc.end_aisle[1] + wc.rack_depth[1] + wc.end_aisle[0]
+        if a < need:
+            fail(f"warehouse: a {a:g} m arena is too small for a row of racks ({need:g} m)")
+    elif cfg.family == "traps":
+        tc = cfg.traps
+        room = 2.0 * (model.bounding_radius + tc.clearance) + tc.wall_thickness
+        if cfg.max_goal_distance <= room:
+            fail(
+                f"traps: max_goal_distance {cfg.max_goal_distance:g} leaves no room for a trap "
+                f"between start and goal (needs > {room:g} m)"
+            )
 
 
 def _world_id(cfg: ScenarioConfig, seed: int) -> str:
+    if cfg.family != "clutter":
+        return (
+            f"scenario_seed{seed}_{cfg.family}_arena{cfg.arena_size:g}_moving{cfg.num_moving}"
+            f"_goal{cfg.min_goal_distance:g}-{cfg.max_goal_distance:g}"
+        )
     return (
         f"scenario_seed{seed}_arena{cfg.arena_size:g}_static{cfg.num_static}"
         f"_moving{cfg.num_moving}_goal{cfg.min_goal_distance:g}-{cfg.max_goal_distance:g}"
     )
 
 
-def _build_static(cfg: ScenarioConfig, gen: np.random.Generator, world_seed: int) -> World:
+def _arena(cfg: ScenarioConfig, world_seed: int) -> World:
     world = World(seed=world_seed, physics_hz=cfg.physics_hz)
     a = cfg.arena_size
     world.bounds = (0.0, 0.0, a, a)
@@ -112,6 +203,29 @@ def _build_static(cfg: ScenarioConfig, gen: np.random.Generator, world_seed: int
         corners = [(-half, -half), (a + half, -half), (a + half, a + half), (-half, a + half)]
         for i in range(4):
             world.add_wall(f"wall_{i}", corners[i], corners[(i + 1) % 4], _WALL_THICKNESS)
+    return world
+
+
+def _build_family(
+    cfg: ScenarioConfig, model: RobotModel, gen: np.random.Generator, world_seed: int
+) -> Tuple[World, Layout]:
+    world = _arena(cfg, world_seed)
+    a, r = cfg.arena_size, model.bounding_radius
+    if cfg.family == "posts":
+        layout = lay_out_posts(world, a, r, cfg.posts, gen)
+    elif cfg.family == "office":
+        layout = lay_out_office(world, a, cfg.office, gen)
+    elif cfg.family == "warehouse":
+        layout = lay_out_warehouse(world, a, cfg.warehouse, gen)
+    else:
+        goals = (cfg.min_goal_distance, cfg.max_goal_distance)
+        layout = lay_out_traps(world, a, r, goals, cfg.traps, gen)
+    return world, layout
+
+
+def _build_static(cfg: ScenarioConfig, gen: np.random.Generator, world_seed: int) -> World:
+    world = _arena(cfg, world_seed)
+    a = cfg.arena_size
     lo, hi = cfg.static_size
     for i in range(cfg.num_static):
         if gen.random() < 0.5:
@@ -173,6 +287,32 @@ def _pick_start_goal(
     return None
 
 
+def _check_pair(
+    labels: np.ndarray,
+    res: float,
+    pair: Tuple[Tuple[float, float], Tuple[float, float]],
+    min_distance: float,
+    max_distance: float,
+) -> Optional[Tuple[Tuple[float, float], Tuple[float, float]]]:
+    """A layout's own start and goal, moved to their cells' centres (as picked ones are),
+    if both lie in one free component and still `min/max_distance` apart."""
+    height, width = labels.shape
+    cells = []
+    for x, y in pair:
+        col, row = math.floor(x / res), math.floor(y / res)
+        if not (0 <= col < width and 0 <= row < height) or labels[row, col] == 0:
+            return None
+        cells.append((row, col))
+    (r0, c0), (r1, c1) = cells
+    if labels[r0, c0] != labels[r1, c1]:
+        return None
+    start = ((c0 + 0.5) * res, (r0 + 0.5) * res)
+    goal = ((c1 + 0.5) * res, (r1 + 0.5) * res)
+    if not min_distance <= math.hypot(goal[0] - start[0], goal[1] - start[1]) <= max_distance:
+        return None
+    return start, goal
+
+
 def sample_start_goal(
     world: World,
     model: RobotModel,
@@ -210,17 +350,30 @@ def generate_scenario(
     gen = np.random.default_rng(layout_seq)
     world_seed = int(world_seq.generate_state(1)[0])
     for _ in range(cfg.max_attempts):
-        world = _build_static(cfg, gen, world_seed)
+        layout = None
+        if cfg.family == "clutter":
+            world = _build_static(cfg, gen, world_seed)
+        else:
+            world, layout = _build_family(cfg, model, gen, world_seed)
         arena = (0.0, 0.0, cfg.arena_size, cfg.arena_size)
         labels = _free_space(world, arena, cfg.grid_resolution, model.bounding_radius)
-        pair = _pick_start_goal(
-            labels,
-            (0.0, 0.0),
-            cfg.grid_resolution,
-            cfg.min_goal_distance,
-            cfg.max_goal_distance,
-            gen,
-        )
+        if layout is not None and layout.pair is not None:
+            pair = _check_pair(
+                labels,
+                cfg.grid_resolution,
+                layout.pair,
+                cfg.min_goal_distance,
+                cfg.max_goal_distance,
+            )
+        else:
+            pair = _pick_start_goal(
+                labels,
+                (0.0, 0.0),
+                cfg.grid_resolution,
+                cfg.min_goal_distance,
+                cfg.max_goal_distance,
+                gen,
+            )
         if pair is None:
             continue
         (sx, sy), goal = pair
@@ -237,7 +390,14 @@ def generate_scenario(
                 world.add_plugin(MovingObstacles("moving_obstacles", people))
             except ScenarioError:
                 continue
-        return Scenario(world, robot_name, start, goal, _world_id(cfg, seed))
+        features = {} if layout is None else layout.features
+        return Scenario(world, robot_name, start, goal, _world_id(cfg, seed), features)
+    if cfg.family != "clutter":
+        raise ScenarioError(
+            f"cannot lay out a {cfg.family} world in a {cfg.arena_size:g} m arena with a "
+            f"reachable start and goal {cfg.min_goal_distance:g}-{cfg.max_goal_distance:g} m "
+            f"apart after {cfg.max_attempts} attempts"
+        )
     lo, hi = cfg.static_size
     raise ScenarioError(
         f"cannot place {cfg.num_static} static obstacles of size {lo:g}-{hi:g} m in a "

@@ -22,7 +22,7 @@ from box2d_sim.config import check
 from box2d_sim.errors import ConfigError, ScenarioError
 from box2d_sim.loaders import load_model, load_world
 from box2d_sim.plugins import DiffDrive, LaserReading, Lidar, PluginSpec
-from box2d_sim.scenario import ScenarioConfig, generate_scenario, sample_start_goal
+from box2d_sim.scenario import FAMILIES, ScenarioConfig, generate_scenario, sample_start_goal
 from box2d_sim.world import CircleFootprint, RobotModel, StepReport, World
 
 __all__ = ["Episode", "Simulation", "SimulationConfig", "default_model_file", "default_world_file"]
@@ -61,6 +61,8 @@ class SimulationConfig:
     """Seed of the first world; later resets without a seed draw from it."""
     arena_size: float = 10.0
     """Generated worlds: side of the square arena [m]."""
+    family: str = "clutter"
+    """Generated worlds: clutter, posts, office, warehouse or traps (box2d_sim.scenario)."""
     num_static_obstacles: int = 20
     num_moving_obstacles: int = 5
     min_goal_distance: float = 1.0
@@ -90,6 +92,7 @@ class SimulationConfig:
             f"{self.physics_hz} Hz",
         )
         check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
+        check(self.family in FAMILIES, "family", f"must be one of {FAMILIES}, got {self.family!r}")
 
 
 @dataclass
@@ -147,6 +150,7 @@ class Simulation:
         keep_file_pose: bool = False,
         start: Optional[Tuple[float, float, float]] = None,
         goal: Optional[Tuple[float, float]] = None,
+        family: Optional[str] = None,
     ) -> Episode:
         """A new world and episode; None keeps the configured value. Raises SimError.
 
@@ -173,6 +177,7 @@ class Simulation:
             if max_goal_distance is None
             else max_goal_distance,
             physics_hz=cfg.physics_hz,
+            family=cfg.family if family is None else family,
         )
         if self._world_spec is None:
             generated = generate_scenario(scenario, self.model, seed, robot_name=cfg.robot_name)
