@@ -261,16 +261,23 @@ def run_task(
     task: Task,
     node: Optional[PlannerNodeConfig] = None,
     safety: bool = True,
+    snap_to_actions: bool = False,
+    record: Optional[Any] = None,
 ) -> Dict[str, Any]:
     """One task through the deployed decision path; the per-task record.
 
     Each cycle, as planner_node's: the goal monitor (patience, time limit), the planner's
     decision (safety-filtered unless ``safety`` is False), the command for one control
     period, then a replan when due.
+
+    For demonstrations (``training.demonstrations``): ``snap_to_actions`` executes the
+    nearest action of the env's action table instead of the command (so the states are those
+    a discrete policy meets), and ``record(obs, action, reward, next_obs, terminated,
+    truncated)`` receives every transition of the env's own observations.
     """
     node = node or PlannerNodeConfig()
     options = {"task": {"start": task.start, "goal": task.goal, "max_steps": task.max_steps}}
-    _, info = env.reset(seed=task.seed, options=options)
+    obs, info = env.reset(seed=task.seed, options=options)
     goal = tuple(info["goal"])
     planner.reset(goal, env.path)
     inputs = env.planner_inputs()
@@ -297,7 +304,15 @@ def run_task(
         stops += int(decision.stopped_by_safety)
         v, w = decision.command
         speed = abs(float(inputs.velocity[0]))
-        _, reward, terminated, truncated, info = env.step_velocity(v, w)
+        if snap_to_actions:
+            action = env.actions.nearest(v, w)
+            v, w = env.actions.command(action)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            if record is not None:
+                record(obs, action, reward, next_obs, terminated, truncated)
+            obs = next_obs
+        else:
+            _, reward, terminated, truncated, info = env.step_velocity(v, w)
         total += reward
         ws.append(w)
         inputs = env.planner_inputs()

@@ -90,6 +90,14 @@ class ActionTable:
         i_v, i_w = divmod(i, len(self.w_values))
         return self.v_values[i_v], self.w_values[i_w]
 
+    def nearest(self, v: float, w: float) -> int:
+        """Index of the action nearest (v, w), each axis scaled by its largest magnitude (so
+        0.1 m/s and 0.15 rad/s weigh alike on the paper's table); ties go to the lower index."""
+        table = self.as_array()
+        scale = np.maximum(np.abs(table).max(axis=0), 1e-9)
+        d = (((table - np.array([float(v), float(w)])) / scale) ** 2).sum(axis=1)
+        return int(np.argmin(d))
+
     def index_of(self, v: float, w: float, tol: float = 1e-9) -> int:
         """Index of the action (v, w); raises if it is not in the table."""
         for i_v, tv in enumerate(self.v_values):
