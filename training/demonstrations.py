@@ -78,21 +78,24 @@ def collect(
     episodes: int,
     seed: int = 0,
     expert: str = "dwa",
-    scenario: Optional[Dict[str, Any]] = None,
+    scenario: Any = None,
     capacity: Optional[int] = None,
     progress: bool = True,
 ) -> Dict[str, Any]:
     """Drive ``episodes`` generated tasks (seeds ``seed``..) with the expert; returns
-    {"replay": PrioritizedReplay, "records": per-task records (run_task's)}."""
+    {"replay": PrioritizedReplay, "records": per-task records (run_task's)}.
+
+    ``scenario``: generator settings, or a list of them taken in turn (a family mix)."""
     from tqdm import tqdm
 
     from drl_local_planner.planner_config import PlannerNodeConfig, build_planner
     from training.evaluate import Task, TaskSet, make_env, run_task
 
-    scenario = dict(LAST_STAGE if scenario is None else scenario)
-    _check_training_scenario(scenario)
-    task_set = TaskSet("demos", {"generate": True, **scenario}, [])
-    env = make_env(task_set)
+    scenarios = scenario if isinstance(scenario, list) else [scenario or LAST_STAGE]
+    for item in scenarios:
+        _check_training_scenario(item)
+    envs = [make_env(TaskSet("demos", {"generate": True, **item}, [])) for item in scenarios]
+    env = envs[0]
     planner = build_planner(PlannerNodeConfig(planner=expert))
     # The expert's episodes average ~50 steps (at most max_steps + 1 frames): 120 frames per
     # episode keeps them all in practice; a longer run overwrites the oldest, as a replay does.
@@ -106,11 +109,14 @@ def collect(
     try:
         for k in tqdm(range(episodes), disable=not progress, desc="demos"):
             task = Task(seed=seed + k, name=f"demo#{seed + k}")
-            records.append(run_task(env, planner, task, snap_to_actions=True, record=record))
+            env = envs[k % len(envs)]
+            record_k = run_task(env, planner, task, snap_to_actions=True, record=record)
+            records.append({**record_k, "scenario": scenarios[k % len(scenarios)]})
             # A goal the monitor aborted leaves its episode open: the next one starts fresh.
             replay.end_episodes()
     finally:
-        env.close()
+        for env in envs:
+            env.close()
     return {"replay": replay, "records": records}
 
 
@@ -287,7 +293,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     c.add_argument("--episodes", type=int, default=2000)
     c.add_argument("--seed", type=int, default=0, help="first training seed (not a test seed)")
     c.add_argument("--expert", default="dwa", choices=["dwa", "vfh", "ppo"])
-    c.add_argument("--scenario", default="{}", help="JSON generator settings (default: last stage)")
+    c.add_argument(
+        "--scenario",
+        default="{}",
+        help="JSON generator settings over the last stage's, or a JSON list of them (a mix)",
+    )
     c.add_argument("--out", type=Path, required=True)
     t = sub.add_parser("train", help="DQfD pretraining on a demo replay")
     t.add_argument("demos", type=Path)
@@ -301,7 +311,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             t.add_argument(flag, type=type(f_value), default=f_value)
     args = parser.parse_args(argv)
     if args.command == "collect":
-        scenario = {**LAST_STAGE, **json.loads(args.scenario)}
+        given = json.loads(args.scenario)
+        items = given if isinstance(given, list) else [given]
+        scenario = [{**LAST_STAGE, **item} for item in items]
         try:
             out = collect(args.episodes, args.seed, args.expert, scenario)
         except ValueError as exc:
