@@ -1,5 +1,5 @@
-"""The trainer on the real in-process env: VecNavEnv's final_obs, and the CLI's kill, resume
-and run record on real worlds with the paper's network."""
+"""The trainer on the real in-process env: VecNavEnv's final_obs; the CLI's kill, resume and
+run record on real worlds with the paper's network; a tiny run that must learn."""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from torch import nn
 
 from drl_local_planner.qnetwork import load_checkpoint
 from training.__main__ import main
+from training.d3qn import D3QNAgent
 from training.envs import InProcessNavEnv, NavEnvConfig, VecNavEnv, make_vec_env
+from training.trainer import TrainConfig, train
 
 torch.set_num_threads(1)
 
@@ -123,3 +126,81 @@ def test_cli_trains_checkpoints_and_resumes_on_the_real_env(tmp_path, monkeypatc
     recipe = torch.load(tmp_path / "recipe" / name, weights_only=False)["agent"]["online"]
     for key, value in killed.items():
         assert torch.equal(value, recipe[key]), key
+
+
+class PooledDuelingQ(nn.Module):
+    """A dueling Q-network small enough to train in a test: the maps average-pooled to 6 x 6
+    cells of 1 m, with the goal and velocity vector, through two layers of 64."""
+
+    def __init__(self, map_size: int = 30, cells: int = 6, hidden: int = 64) -> None:
+        super().__init__()
+        self.pool = nn.AvgPool2d(map_size // cells)
+        inputs = 3 * cells * cells + 4
+        self.body = nn.Sequential(
+            nn.Linear(inputs, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.value = nn.Linear(hidden, 1)
+        self.advantage = nn.Linear(hidden, 28)
+
+    def forward(self, maps: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        h = self.body(torch.cat([self.pool(maps).flatten(1), vector], dim=1))
+        advantage = self.advantage(h)
+        return self.value(h) + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+# The paper's reward times 0.01 (the same optimal policy, Q-values near 1 for the small
+# network), a 30 x 30 map of the same 6 x 6 m (a quarter of the replay and pooling work).
+LEARNING_ENV = {
+    "max_steps": 60,
+    "reward": {"arrival": 5.0, "collision": -5.0, "step": -0.05, "progress_per_metre": 1.0},
+    "observation": {"size": 30, "resolution": 0.2},
+}
+LEARNING_RUN = {
+    "total_steps": 24_000,
+    "num_envs": 4,
+    "seed": 0,
+    "checkpoint_every": 10**7,  # the final one only
+    "log_every": 2000,
+    # gamma 0.9: goals 1-2 m are 10-20 steps away, and a short horizon learns them faster
+    "d3qn": {"lr": 1e-3, "gamma": 0.9, "batch_size": 128, "replay_capacity": 20_000,
+             "learning_starts": 500, "train_every": 2, "target_sync_every": 50,
+             "epsilon_decay_steps": 12_000, "epsilon_end": 0.05, "per_beta_steps": 24_000,
+             "num_threads": 1},
+    "curriculum": {"stages": [{**STAGE_ONE, "num_static_obstacles": 1}], "window": 50,
+                   "min_episodes": 50},
+    "env": LEARNING_ENV,
+}  # fmt: skip
+EVAL_SEEDS = range(1000, 1020)
+"""Fixed tasks, 20 per obstacle count; training draws its worlds from seed 0."""
+
+
+def greedy_success(agent, obstacle_counts=(0, 2)) -> float:
+    """Arrival rate of the greedy policy on stage-one tasks with 0 and 2 static obstacles."""
+    env = InProcessNavEnv(NavEnvConfig.from_dict(LEARNING_ENV))
+    arrived = []
+    for count in obstacle_counts:
+        env.set_curriculum({**STAGE_ONE, "num_static_obstacles": count})
+        for seed in EVAL_SEEDS:
+            obs, _ = env.reset(seed=seed)
+            done = False
+            while not done:
+                q = agent.q_values(obs["maps"][None], obs["vector"][None])
+                obs, _, terminated, truncated, info = env.step(int(np.argmax(q[0])))
+                done = terminated or truncated
+            arrived.append(info["arrived"])
+    env.close()
+    return float(np.mean(arrived))
+
+
+@pytest.mark.timeout(900)  # ~80 s of one free core; the suite's 300 s is too tight on a busy one
+def test_a_tiny_run_on_the_real_env_learns_to_reach_stage_one_goals(tmp_path):
+    cfg = TrainConfig.from_dict({**LEARNING_RUN, "run_dir": str(tmp_path / "run")})
+    torch.manual_seed(cfg.seed)  # as the trainer does: this is the run's initial network
+    untrained = greedy_success(D3QNAgent(cfg.d3qn, PooledDuelingQ))
+    result = train(cfg, network_factory=PooledDuelingQ, progress=False)
+    trained = greedy_success(result.agent)
+    print(f"greedy success on {2 * len(EVAL_SEEDS)} tasks: {untrained:.3f} -> {trained:.3f}")
+    # measured: 0.025 -> 0.700 with seed 0; seeds 1 and 2 gave 0.075 -> 0.475, 0.025 -> 0.575,
+    # so 0.4 leaves room for another machine's float rounding (which acts like another seed)
+    assert untrained <= 0.1
+    assert trained >= 0.4
