@@ -61,8 +61,9 @@ class PostsConfig:
 
     radius: Range = (0.03, 0.15)
     """Post radius [m]; each post, and each table's four legs, draws its own."""
-    num_posts: Tuple[int, int] = (60, 110)
-    """Single posts per world (fewer where no free spot is found)."""
+    num_posts: Tuple[int, int] = (30, 90)
+    """Single posts per world (fewer where no free spot is found): from a moderate field to
+    a dense one (about 1 post per m^2 at 90, 10 m arena)."""
     num_tables: Tuple[int, int] = (2, 6)
     """Four-legged tables per world: legs at the corners of a rectangle."""
     table_size: Range = (0.8, 1.4)
