@@ -362,3 +362,38 @@ def test_footprint_is_published_latched(ros_nodes, rospy_client):
         assert got[0].header.frame_id == "base_link"
     finally:
         sub.unregister()
+
+
+def test_a_scan_slightly_older_than_the_last_is_dropped_not_a_wipe(
+    ros_nodes, rospy_client, tmp_path
+):
+    """Finding 2: a scan stamped 0.2 s before the last one (reordered) must not clear the
+    grid; only a real jump back (more than ~sensor_timeout, or the clock) does."""
+    client, costmap = _start(ros_nodes, rospy_client, tmp_path)
+    ns = ros_nodes.namespace
+    watcher = CostmapWatcher(rospy_client, ns)
+    scan = _publisher(rospy_client, f"{ns}/scan", costmap)
+    try:
+        _wait_for(watcher.connected, 10.0, "costmap topics", costmap)
+        for _ in range(10):  # 2 s of sim time, so that there is a past to go back to
+            second = client.step(0.0, 0.0)
+        _wall_cells_ok(watcher.wait_grid_at(second.stamp, costmap))
+        time.sleep(0.5)  # whatever is still on the way on either topic
+        count = len(watcher.fulls) + len(watcher.updates)
+        # No returns at all (every ray clears): were it taken as a restart, the published
+        # grid would lose the wall.
+        older = second.stamp - rospy_client.Duration(0.2)
+        scan.publish(_scan_msg(older, (-math.pi / 2, math.pi / 2), 181, [math.inf] * 181))
+        time.sleep(1.0)
+        assert len(watcher.fulls) + len(watcher.updates) == count, "the old scan was used"
+        _wall_cells_ok(watcher.grid)
+        _wait_for(lambda: "out of order" in costmap.log(), 5.0, "the drop log", costmap)
+        # Time really going back (a new run, beyond sensor_timeout) still starts afresh.
+        earlier = second.stamp - rospy_client.Duration(1.6)
+        scan.publish(_scan_msg(earlier, (-math.pi / 2, math.pi / 2), 181, [math.inf] * 181))
+        _wait_for(lambda: "went back in time" in costmap.log(), 5.0, "the restart", costmap)
+        assert costmap.alive()
+    finally:
+        scan.unregister()
+        watcher.close()
+        client.close()

@@ -313,3 +313,33 @@ def test_replan_schedule_is_the_nodes_planner_frequency():
     assert not any(never.due(t) for t in range(1000))
     with pytest.raises(ValueError, match="planner frequency"):
         ReplanSchedule(-1.0, 0.0)
+
+
+def test_goal_monitor_limits_without_a_pose_and_after_a_clock_jump():
+    monitor = GoalMonitor((5.0, 0.0), 100.0, 0.2, patience=3.0, time_limit=10.0)
+    assert monitor.check_time(102.9) == GoalStatus.ACTIVE
+    assert monitor.check_time(103.1) == GoalStatus.ABORTED
+    assert "no progress for 3.1 s" in monitor.reason and "inputs were missing" in monitor.reason
+    monitor = GoalMonitor((5.0, 0.0), 100.0, 0.2, patience=30.0, time_limit=10.0)
+    assert monitor.check_time(110.1) == GoalStatus.ABORTED
+    assert "not reached within 10 s" in monitor.reason
+    # The clock jumps back 100 s at t = 104: the 4 s already spent stay counted.
+    monitor = GoalMonitor((5.0, 0.0), 100.0, 0.2, patience=30.0, time_limit=10.0)
+    monitor.shift_time(-100.0)
+    assert monitor.check_time(9.9) == GoalStatus.ACTIVE
+    assert monitor.check_time(10.1) == GoalStatus.ABORTED
+    replan = ReplanSchedule(0.5, 100.0)
+    replan.shift_time(-100.0)
+    assert not replan.due(1.9) and replan.due(2.0)
+
+
+def test_disc_blocked_reads_cells_within_the_radius():
+    from drl_local_planner.planner import disc_blocked
+
+    grid = np.zeros((20, 20), dtype=np.int8)
+    grid[10, 10] = 100  # cell centre (1.05, 1.05) at 0.1 m from origin (0, 0)
+    assert disc_blocked(grid, 0.1, (0.0, 0.0), (1.05, 1.05), 0.0, 99)
+    assert disc_blocked(grid, 0.1, (0.0, 0.0), (1.3, 1.05), 0.3, 99)
+    assert not disc_blocked(grid, 0.1, (0.0, 0.0), (1.4, 1.05), 0.3, 99)
+    assert not disc_blocked(grid, 0.1, (0.0, 0.0), (1.05, 1.05), 0.0, 101)
+    assert not disc_blocked(grid, 0.1, (0.0, 0.0), (-5.0, 1.0), 0.3, 99)  # off the grid

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import List
+from typing import List, Tuple
 
 import numpy as np
 import pytest
@@ -22,19 +22,41 @@ from tests.test_sim_node import _wait_for  # noqa: E402
 class FakeRobot:
     """Publishes what a robot + costmap_2d would: tf, odom, a 6 x 6 m costmap, a static map."""
 
-    def __init__(self, rospy, ns: str, obstacle_ahead: bool = False) -> None:
+    def __init__(
+        self,
+        rospy,
+        ns: str,
+        obstacle_ahead: bool = False,
+        sim_clock: bool = False,
+        updates: bool = False,
+        silent: Tuple[str, ...] = (),
+        costmap_frame: str = "odom",
+    ) -> None:
+        """`sim_clock`: publish `{ns}/clock` and stamp everything with that clock (which runs
+        with wall time from 1000 s, can stop and jump back). `updates`: like costmap_2d, a
+        full grid to each new subscriber and then only `_updates` (a standing robot).
+        `silent`: inputs never published ("costmap", "odom"); `costmap_frame`: the grid's
+        frame (one tf does not know makes every lookup fail)."""
         import tf2_ros
         from geometry_msgs.msg import TransformStamped, Twist
+        from map_msgs.msg import OccupancyGridUpdate
         from nav_msgs.msg import OccupancyGrid, Odometry
+        from rosgraph_msgs.msg import Clock
 
         self.rospy = rospy
         self.ns = ns
         self.pose = [1.0, 1.0, 0.0]
-        self.publish_costmap = True
-        self.publish_odom = True
+        self.publish_costmap = "costmap" not in silent
+        self.publish_odom = "odom" not in silent
         self.publish_tf = True
+        self.publish_clock = sim_clock
+        self.costmap_frame = costmap_frame
+        self.sim_clock = sim_clock
+        self._clock_base = 1000.0 - time.monotonic()
+        self._frozen_at = None
         self.costmap_value = 0
         self.obstacle_ahead = obstacle_ahead
+        self.updates = updates
         self.cmds: List = []
         self.cmd_times: List[float] = []
         self.tf_pub = rospy.Publisher(f"{ns}/tf", tf2_ros.TFMessage, queue_size=10)
@@ -42,21 +64,55 @@ class FakeRobot:
             f"{ns}/tf_static", tf2_ros.TFMessage, queue_size=1, latch=True
         )
         self.odom_pub = rospy.Publisher(f"{ns}/odom", Odometry, queue_size=10)
+        robot = self
+
+        class _FullGridOnConnect(rospy.SubscribeListener):
+            def peer_subscribe(self, topic_name, topic_publish, peer_publish):
+                peer_publish(robot.costmap())
+
         self.costmap_pub = rospy.Publisher(
-            f"{ns}/move_base/local_costmap/costmap", OccupancyGrid, queue_size=1
+            f"{ns}/move_base/local_costmap/costmap",
+            OccupancyGrid,
+            queue_size=1,
+            subscriber_listener=_FullGridOnConnect() if updates else None,
         )
+        self.update_pub = rospy.Publisher(
+            f"{ns}/move_base/local_costmap/costmap_updates", OccupancyGridUpdate, queue_size=10
+        )
+        self.clock_pub = rospy.Publisher(f"{ns}/clock", Clock, queue_size=10)
         self.map_pub = rospy.Publisher(f"{ns}/map", OccupancyGrid, queue_size=1, latch=True)
         self.cmd_sub = rospy.Subscriber(f"{ns}/cmd_vel", Twist, self._on_cmd, queue_size=100)
         self._tf_cls = TransformStamped
         self._stop = threading.Event()
-        static = TransformStamped()
-        static.header.frame_id, static.child_frame_id = "map", "odom"
-        static.header.stamp = rospy.Time.now()
-        static.transform.rotation.w = 1.0
-        self.tf_static_pub.publish(tf2_ros.TFMessage(transforms=[static]))
+        self.publish_static()
         self.map_pub.publish(self.static_map())
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
+
+    def now(self):
+        """The robot's clock: wall time, or the sim clock it publishes."""
+        if not self.sim_clock:
+            return self.rospy.Time.now()
+        if self._frozen_at is not None:
+            return self.rospy.Time.from_sec(self._frozen_at)
+        return self.rospy.Time.from_sec(self._clock_base + time.monotonic())
+
+    def stop_clock(self) -> None:
+        self._frozen_at = self.now().to_sec()
+
+    def jump_back(self, seconds: float) -> None:
+        """A simulator restart: the clock starts again `seconds` earlier, tf_static anew."""
+        self._clock_base -= seconds
+        self.publish_static()
+
+    def publish_static(self) -> None:
+        import tf2_ros
+
+        static = self._tf_cls()
+        static.header.frame_id, static.child_frame_id = "map", "odom"
+        static.header.stamp = self.now()
+        static.transform.rotation.w = 1.0
+        self.tf_static_pub.publish(tf2_ros.TFMessage(transforms=[static]))
 
     def _on_cmd(self, msg) -> None:
         self.cmds.append(msg)
@@ -85,8 +141,8 @@ class FakeRobot:
         if self.obstacle_ahead:
             grid[25:35, 33:35] = 100  # 0.3-0.5 m ahead of the robot
         msg = OccupancyGrid()
-        msg.header.frame_id = "odom"
-        msg.header.stamp = self.rospy.Time.now()
+        msg.header.frame_id = self.costmap_frame
+        msg.header.stamp = self.now()
         msg.info.resolution = 0.1
         msg.info.width = msg.info.height = 60
         msg.info.origin.position.x = self.pose[0] - 3.0
@@ -97,11 +153,15 @@ class FakeRobot:
 
     def _run(self) -> None:
         import tf2_ros
+        from map_msgs.msg import OccupancyGridUpdate
         from nav_msgs.msg import Odometry
+        from rosgraph_msgs.msg import Clock
 
         k = 0
         while not self._stop.is_set():
-            now = self.rospy.Time.now()
+            now = self.now()
+            if self.publish_clock:
+                self.clock_pub.publish(Clock(clock=now))
             tf = self._tf_cls()
             tf.header.frame_id, tf.child_frame_id, tf.header.stamp = "odom", "base_link", now
             tf.transform.translation.x, tf.transform.translation.y = self.pose[:2]
@@ -115,7 +175,12 @@ class FakeRobot:
                 odom.child_frame_id = "base_link"
                 self.odom_pub.publish(odom)
             if self.publish_costmap and k % 4 == 0:
-                self.costmap_pub.publish(self.costmap())
+                if self.updates:
+                    update = OccupancyGridUpdate()  # nothing changed, the grid is current
+                    update.header.stamp, update.header.frame_id = now, "odom"
+                    self.update_pub.publish(update)
+                else:
+                    self.costmap_pub.publish(self.costmap())
             k += 1
             time.sleep(0.05)
 
@@ -127,34 +192,60 @@ class FakeRobot:
             self.tf_static_pub,
             self.odom_pub,
             self.costmap_pub,
+            self.update_pub,
+            self.clock_pub,
             self.map_pub,
             self.cmd_sub,
         ):
             item.unregister()
 
 
-@pytest.fixture
-def planner(ros_nodes, rospy_client):
-    import actionlib
+def start_planner(ros_nodes, rospy_client, *params: str, sim_clock=False, **robot_options):
+    """A FakeRobot and planner_node on it (extra `_name:=value` params); (robot, client,
+    process). With `sim_clock` the node runs on the robot's /clock."""
     from move_base_msgs.msg import MoveBaseAction
 
-    # Other suites leave /use_sim_time set on the shared master; this graph runs on wall time.
-    rospy_client.set_param("/use_sim_time", False)
+    # Other suites leave /use_sim_time set on the shared master: set what this graph runs on.
+    rospy_client.set_param("/use_sim_time", bool(sim_clock))
     ns = ros_nodes.namespace
-    robot = FakeRobot(rospy_client, ns)
+    robot = FakeRobot(rospy_client, ns, sim_clock=sim_clock, **robot_options)
     process = ros_nodes.rosrun(
         "drl_local_planner",
         "planner_node",
         f"/tf:={ns}/tf",
         f"/tf_static:={ns}/tf_static",
+        f"/clock:={ns}/clock",
         "_backend:=numpy",
+        *params,
     )
-    client = actionlib.SimpleActionClient(f"{ns}/move_base", MoveBaseAction)
+    client = QuietClient(f"{ns}/move_base", MoveBaseAction)
     deadline = time.monotonic() + 60
-    while not client.wait_for_server(rospy_client.Duration(0.5)):
+    # wait_for_server waits in this process' clock (wall): the server is up when its status
+    # comes and the client's links are made.
+    ac = client.action_client
+    while not (
+        ac.last_status_msg is not None
+        and ac.pub_goal.get_num_connections() > 0
+        and ac.result_sub.get_num_connections() > 0
+    ):
         if not process.alive() or time.monotonic() > deadline:
             robot.close()
             raise AssertionError(f"planner_node did not come up:\n{process.log()}")
+        time.sleep(0.1)
+    if sim_clock:
+        rospy_client.set_param("/use_sim_time", False)
+    return robot, client, process
+
+
+def QuietClient(*args):
+    from drl_local_planner.planner_node import QuietSimpleActionClient
+
+    return QuietSimpleActionClient(*args)
+
+
+@pytest.fixture
+def planner(ros_nodes, rospy_client):
+    robot, client, process = start_planner(ros_nodes, rospy_client)
     yield robot, client, process
     robot.close()
 
@@ -475,3 +566,332 @@ def test_the_node_hosts_every_planner_behind_the_same_action_server(ros_nodes, r
         stop_scan.set()
         robot.close()
         scan_pub.unregister()
+
+
+# --- issue 12: a planner you can leave running -------------------------------------------
+
+
+def _zero(cmd) -> bool:
+    return cmd.linear.x == 0.0 and cmd.angular.z == 0.0
+
+
+def _cmds_after(robot, t: float):
+    return [c for c, at in zip(list(robot.cmds), list(robot.cmd_times)) if at > t]
+
+
+class StatsWatcher:
+    """planner_node's ~cycle_stats (compute ms, costmap age s), with the wall time of arrival."""
+
+    def __init__(self, rospy, ns: str) -> None:
+        from std_msgs.msg import Float64MultiArray
+
+        self.items: List = []
+        self.sub = rospy.Subscriber(
+            f"{ns}/planner/cycle_stats", Float64MultiArray, self._on, queue_size=50
+        )
+
+    def _on(self, msg) -> None:
+        self.items.append((time.monotonic(), msg.data[1]))
+
+    def fresh_after(self, t: float, max_age: float = 0.45) -> bool:
+        return any(at > t and age < max_age for at, age in list(self.items))
+
+    def close(self) -> None:
+        self.sub.unregister()
+
+
+MISSING = {
+    "costmap": {"silent": ("costmap",)},
+    "odom": {"silent": ("odom",)},
+    "tf": {"costmap_frame": "nowhere"},  # no transform to the grid's frame, ever
+}
+
+
+@pytest.mark.parametrize("missing", sorted(MISSING))
+def test_goal_times_out_while_an_input_is_missing(ros_nodes, rospy_client, missing):
+    """Finding 1: no costmap, odom or tf must not let a goal hang past ~goal_timeout."""
+    robot, client, _process = start_planner(
+        ros_nodes, rospy_client, "_goal_timeout:=3.0", **MISSING[missing]
+    )
+    try:
+        time.sleep(1.0)
+        state, text, status = _send_and_wait(client, _goal(5.0, 1.0), timeout=12.0)
+        assert state == status.ABORTED, text
+        assert "not reached within 3" in text, text
+        assert _zero(robot.cmds[-1])
+    finally:
+        robot.close()
+
+
+def test_patience_runs_out_while_tf_is_missing(ros_nodes, rospy_client):
+    robot, client, _process = start_planner(
+        ros_nodes, rospy_client, "_controller_patience:=2.0", **MISSING["tf"]
+    )
+    try:
+        time.sleep(1.0)
+        state, text, status = _send_and_wait(client, _goal(5.0, 1.0), timeout=12.0)
+        assert state == status.ABORTED, text
+        assert "no progress" in text and "patience 2" in text, text
+    finally:
+        robot.close()
+
+
+def _bad_full_grid(robot):
+    bad = robot.costmap()
+    bad.data = bad.data[:100]  # 100 values for a 60 x 60 grid
+    return bad
+
+
+def _bad_update(robot):
+    from map_msgs.msg import OccupancyGridUpdate
+
+    bad = OccupancyGridUpdate(x=58, y=0, width=5, height=1, data=[100] * 5)  # leaves the grid
+    bad.header.stamp, bad.header.frame_id = robot.now(), "odom"
+    return bad
+
+
+@pytest.mark.parametrize("kind", ["full grid", "update"])
+def test_one_malformed_costmap_message_is_dropped_and_the_grid_kept(ros_nodes, rospy_client, kind):
+    """Finding 2: like costmap_2d for a standing robot, the fake sends one full grid on
+    connect and then only updates; one bad message must not blind the planner for ever."""
+    robot, client, process = start_planner(ros_nodes, rospy_client, updates=True)
+    stats = StatsWatcher(rospy_client, robot.ns)
+    try:
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: stats.fresh_after(0.0), 20.0, "cycles on a fresh costmap", process)
+        sent = time.monotonic()
+        if kind == "full grid":
+            robot.costmap_pub.publish(_bad_full_grid(robot))
+        else:
+            robot.update_pub.publish(_bad_update(robot))
+        _wait_for(lambda: "rejected" in process.log(), 5.0, "the rejection log", process)
+        assert "1 dropped" in process.log()
+        # Fresh cycles again, on the grid the node kept (and a full grid it asked for).
+        _wait_for(lambda: stats.fresh_after(sent + 1.0), 5.0, "fresh cycles", process)
+        assert "no valid costmap" not in process.log()
+        client.cancel_all_goals()
+    finally:
+        stats.close()
+        robot.close()
+
+
+def test_stopped_sim_clock_gives_zero_twist_in_wall_time(ros_nodes, rospy_client):
+    """Finding 4: the simulator pauses (clock and data stop, links stay): the last command
+    must not stand. Zero within clock_timeout (0.5 s) + one period (0.2 s) of wall time."""
+    robot, client, process = start_planner(ros_nodes, rospy_client, sim_clock=True)
+    try:
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: any(not _zero(c) for c in robot.cmds), 20.0, "motion", process)
+        robot.stop_clock()
+        robot.publish_costmap = robot.publish_odom = robot.publish_tf = False
+        robot.publish_clock = False
+        stopped = time.monotonic()
+        time.sleep(2.0)
+        late = _cmds_after(robot, stopped + 1.0)  # 0.7 s + scheduling slack
+        assert late, "nothing published after the clock stopped"
+        assert all(_zero(c) for c in late)
+        assert len(late) >= 3  # still one zero per period of wall time
+        assert "clock stopped" in process.log()
+        client.cancel_all_goals()
+        _wait_for(lambda: client.get_state() in (2, 8), 5.0, "the cancel answered", process)
+    finally:
+        robot.close()
+
+
+@pytest.mark.parametrize("gone", ["costmap", "odom", "clock"])
+def test_a_vanished_publisher_gives_zero_twist_within_one_period(ros_nodes, rospy_client, gone):
+    """Finding 5 (and a killed simulator): when the node publishing an input dies, its
+    link drops at once; the next cycle sends zero, not one more command on old data."""
+    robot, client, process = start_planner(ros_nodes, rospy_client, sim_clock=(gone == "clock"))
+    try:
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: len(robot.cmds) > 3 and not _zero(robot.cmds[-1]), 20.0, "motion")
+        setattr(robot, f"publish_{gone}", False)
+        getattr(robot, f"{gone}_pub").unregister()
+        gone_at = time.monotonic()
+        time.sleep(1.0)
+        # One period (0.2 s) plus generous scheduling slack, well under the 0.5 s timeout
+        # that alone stopped the robot before.
+        late = _cmds_after(robot, gone_at + 0.35)
+        assert late and all(_zero(c) for c in late)
+        assert "no publisher connected" in process.log() or "no /clock publisher" in process.log()
+        client.cancel_all_goals()
+    finally:
+        robot.close()
+
+
+def _raw_goal(ns_client, goal_id: str, stamp, x: float, y: float):
+    from move_base_msgs.msg import MoveBaseActionGoal
+
+    msg = MoveBaseActionGoal()
+    msg.header.stamp = stamp
+    msg.goal_id.id, msg.goal_id.stamp = goal_id, stamp
+    msg.goal.target_pose.header.frame_id = "map"
+    msg.goal.target_pose.pose.position.x, msg.goal.target_pose.pose.position.y = x, y
+    msg.goal.target_pose.pose.orientation.w = 1.0
+    return msg
+
+
+def test_time_jumping_back_keeps_the_action_server_alive(ros_nodes, rospy_client):
+    """Finding 3: a simulator restart sends the clock back. The goal goes on (not 'planner
+    shutting down'), /move_base/status keeps coming, and a goal stamped in the new time is
+    accepted, not RECALLED. Goals are stamped in sim time, as a sim-time client does."""
+    from actionlib_msgs.msg import GoalStatus, GoalStatusArray
+    from move_base_msgs.msg import MoveBaseActionGoal
+
+    robot, client, process = start_planner(ros_nodes, rospy_client, sim_clock=True)
+    ns = robot.ns
+    statuses: List = []
+    status_sub = rospy_client.Subscriber(
+        f"{ns}/move_base/status", GoalStatusArray, lambda m: statuses.append(m), queue_size=50
+    )
+    goal_pub = rospy_client.Publisher(f"{ns}/move_base/goal", MoveBaseActionGoal, queue_size=10)
+    stats = StatsWatcher(rospy_client, ns)
+
+    def state_of(goal_id):
+        for msg in reversed(list(statuses)):
+            for st in msg.status_list:
+                if st.goal_id.id == goal_id:
+                    return st.status, st.text
+        return None, ""
+
+    try:
+        _wait_for(lambda: goal_pub.get_num_connections() > 0, 10.0, "goal link", process)
+        goal_pub.publish(_raw_goal(ns, "before", robot.now(), 5.0, 1.0))
+        _wait_for(lambda: state_of("before")[0] == GoalStatus.ACTIVE, 10.0, "goal active", process)
+        robot.jump_back(100.0)
+        jumped = time.monotonic()
+        time.sleep(1.5)
+        assert state_of("before")[0] == GoalStatus.ACTIVE, state_of("before")
+        assert "planner shutting down" not in process.log()
+        count = len(statuses)
+        time.sleep(1.0)
+        assert len(statuses) >= count + 3, "move_base/status went silent after the jump"
+        goal_pub.publish(_raw_goal(ns, "after", robot.now(), 4.0, 2.0))
+        _wait_for(lambda: state_of("after")[0] is not None, 5.0, "the new goal's status", process)
+        time.sleep(1.0)
+        assert state_of("after")[0] == GoalStatus.ACTIVE, state_of("after")
+        _wait_for(lambda: stats.fresh_after(jumped + 1.0), 5.0, "cycles in the new time", process)
+        assert "time jumped back" in process.log()
+        client.cancel_all_goals()
+    finally:
+        stats.close()
+        status_sub.unregister()
+        goal_pub.unregister()
+        robot.close()
+
+
+def test_feedback_carries_the_robot_orientation(ros_nodes, rospy_client):
+    robot, client, process = start_planner(ros_nodes, rospy_client)
+    try:
+        robot.pose[2] = 0.5
+        feedback = []
+        client.send_goal(_goal(5.0, 1.0), feedback_cb=feedback.append)
+        _wait_for(lambda: len(feedback) > 2, 20.0, "feedback", process)
+        q = feedback[-1].base_position.pose.orientation
+        assert (q.z, q.w) == (
+            pytest.approx(math.sin(0.25), abs=1e-6),
+            pytest.approx(math.cos(0.25), abs=1e-6),
+        )
+        client.cancel_all_goals()
+    finally:
+        robot.close()
+
+
+class PlanSender:
+    def __init__(self, rospy, ns: str) -> None:
+        from nav_msgs.msg import Path
+
+        self.rospy = rospy
+        self.pub = rospy.Publisher(f"{ns}/plan", Path, queue_size=10)
+        self.plans: List = []
+        self.sub = rospy.Subscriber(f"{ns}/planner/global_plan", Path, self.plans.append)
+
+    def send(self, points, stamp):
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path
+
+        msg = Path()
+        msg.header.frame_id, msg.header.stamp = "map", stamp
+        for x, y in points:
+            pose = PoseStamped()
+            pose.header = msg.header
+            pose.pose.position.x, pose.pose.position.y = x, y
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        self.pub.publish(msg)
+
+    def close(self) -> None:
+        self.pub.unregister()
+        self.sub.unregister()
+
+
+def _external(ros_nodes, rospy_client, *params):
+    robot, client, process = start_planner(
+        ros_nodes, rospy_client, "_use_external_plan:=true", *params
+    )
+    sender = PlanSender(rospy_client, robot.ns)
+    _wait_for(lambda: sender.pub.get_num_connections() > 0, 10.0, "plan link", process)
+    return robot, client, process, sender
+
+
+def test_external_plan_goal_inside_an_obstacle_is_rejected(ros_nodes, rospy_client):
+    robot, client, _process, sender = _external(ros_nodes, rospy_client)
+    try:
+        sender.send([(1.0, 1.0), (3.25, 5.25)], rospy_client.Time.now())
+        time.sleep(0.5)
+        state, text, status = _send_and_wait(client, _goal(3.25, 5.25), timeout=10.0)
+        assert state == status.ABORTED, text
+        assert "inside an obstacle" in text
+    finally:
+        sender.close()
+        robot.close()
+
+
+def test_external_plan_empty_aborts_and_old_stamps_are_dropped(ros_nodes, rospy_client):
+    robot, client, process, sender = _external(ros_nodes, rospy_client, "_planner_frequency:=4")
+    try:
+        first = [(1.0, 1.0), (3.0, 1.0), (5.0, 1.0)]
+        stamp = rospy_client.Time.now()
+        sender.send(first, stamp)
+        time.sleep(0.5)
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: sender.plans, 10.0, "the plan followed", process)
+        # An older plan (out of order) must not replace the newer one.
+        sender.send([(1.0, 1.0), (2.0, 3.0), (5.0, 1.0)], stamp - rospy_client.Duration(1.0))
+        time.sleep(1.0)
+        assert [(p.pose.position.x, p.pose.position.y) for p in sender.plans[-1].poses] == first
+        assert "out of order" in process.log()
+        # An empty plan: the global planner has no path; the goal ends with that reason.
+        sender.send([], rospy_client.Time.now())
+        assert client.wait_for_result(rospy_client.Duration(10.0))
+        assert client.get_state() == 4, client.get_goal_status_text()  # ABORTED
+        assert "empty plan" in client.get_goal_status_text()
+        assert _zero(robot.cmds[-1])
+    finally:
+        sender.close()
+        robot.close()
+
+
+def test_quiet_client_ignores_late_status_of_an_old_goal(rospy_client, monkeypatch):
+    """Finding 7: 'Got a transition callback on a goal handle that we're not tracking' is
+    the stock client's complaint about a goal it replaced; bringup and the simple-goal
+    relay use a client that ignores those."""
+    import actionlib
+    import rospy
+    from move_base_msgs.msg import MoveBaseAction
+
+    from drl_local_planner.planner_node import QuietSimpleActionClient
+
+    errors = []
+    monkeypatch.setattr(rospy, "logerr", lambda *a, **k: errors.append(a))
+    stock = actionlib.SimpleActionClient("/quiet_probe", MoveBaseAction)
+    quiet = QuietSimpleActionClient("/quiet_probe", MoveBaseAction)
+    old_handle = object()
+    stock.gh = quiet.gh = object()
+    stock._handle_transition(old_handle)
+    assert errors, "the stock client no longer complains: drop QuietSimpleActionClient"
+    errors.clear()
+    quiet._handle_transition(old_handle)
+    quiet._handle_feedback(old_handle, None)
+    assert errors == []

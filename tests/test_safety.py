@@ -271,3 +271,22 @@ def test_safety_layer_output_is_always_finite_and_limited(commands, ages):
             assert not reasons
             assert abs(v - prev[0]) <= 0.2 + 1e-9 and abs(w - prev[1]) <= 0.4 + 1e-9
         prev = (v, w)
+
+
+def test_clock_watchdog_stall_and_jump():
+    from drl_local_planner.safety import ClockWatchdog
+
+    dog = ClockWatchdog(timeout=0.5)
+    assert dog.stalled(100.0) is None  # nothing heard yet: nothing to judge
+    assert dog.observe(10.0, 100.0) is None
+    assert dog.observe(10.2, 100.2) is None
+    assert dog.stalled(100.6) is None  # 0.4 s of wall time since the last advance
+    assert dog.observe(10.2, 100.75) is None  # the same reading is no advance
+    reason = dog.stalled(100.75)
+    assert reason is not None and "clock stopped" in reason and "0.55 s" in reason
+    assert dog.stalled_for(100.75) == pytest.approx(0.55)
+    assert dog.observe(10.4, 100.8) is None and dog.stalled(100.8) is None  # runs again
+    assert dog.observe(3.0, 100.9) == pytest.approx(-7.4)  # a restart: the jump, once
+    assert dog.jumps == 1 and dog.observe(3.2, 101.0) is None
+    with pytest.raises(SafetyError, match="clock timeout"):
+        ClockWatchdog(timeout=0.0)

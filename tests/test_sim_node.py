@@ -347,3 +347,61 @@ def test_bad_world_file_is_a_clear_error(ros_nodes, tmp_path, text, expected):
     _wait_for(lambda: not process.alive(), 30.0, "sim_node to exit")
     assert process.popen.returncode != 0
     assert expected in process.log(), process.log()
+
+
+@pytest.mark.parametrize(
+    ("param", "expected"),
+    [
+        ("_robot_raduis:=0.3", "sim_node: ~robot_raduis: unknown key"),
+        ("_mode:=sideways", "sim_node: ~mode must be 'free_run' or 'lockstep'"),
+    ],
+)
+def test_parameter_errors_name_the_key_as_the_user_typed_it(ros_nodes, param, expected):
+    """Finding 7: the messages once read `~.robot_raduis` and `~.~mode`."""
+    process = ros_nodes.rosrun("box2d_sim", "sim_node", param)
+    _wait_for(lambda: not process.alive(), 30.0, "sim_node to exit")
+    log = process.log()
+    assert expected in log, log
+    assert "~." not in log
+
+
+@pytest.mark.parametrize(
+    "param", ["_num_static_obstacles:=3", "_arena_size:=4.0", "_num_moving_obstacles:=0"]
+)
+def test_generator_parameters_with_a_world_file_are_refused(ros_nodes, tmp_path, param):
+    """Finding 7: they used to be ignored without a word."""
+    world = _write_world(tmp_path, WALL_WORLD)
+    process = ros_nodes.rosrun("box2d_sim", "sim_node", f"_world_file:={world}", param)
+    _wait_for(lambda: not process.alive(), 30.0, "sim_node to exit")
+    assert process.popen.returncode != 0
+    name = param[1:].split(":=")[0]
+    assert f"~{name}: only read by the scenario generator" in process.log(), process.log()
+
+
+@pytest.mark.parametrize(
+    ("pose", "expected"),
+    [("[0.6, 0.0, 0.0]", "in collision"), ("[9.0, 0.0, 0.0]", "outside the world")],
+)
+def test_a_world_file_start_inside_an_obstacle_or_outside_is_refused(
+    ros_nodes, tmp_path, pose, expected
+):
+    """Finding 7: the file's own robot pose goes through the same check as ~start_pose."""
+    world = _write_world(tmp_path, WALL_WORLD.replace("pose: [0.0, 0.0, 0.0]", f"pose: {pose}"))
+    process = ros_nodes.rosrun("box2d_sim", "sim_node", f"_world_file:={world}")
+    _wait_for(lambda: not process.alive(), 30.0, "sim_node to exit")
+    assert process.popen.returncode != 0
+    log = process.log()
+    assert "the world file's pose of robot 'robot'" in log and expected in log, log
+
+
+def test_a_reset_start_inside_an_obstacle_is_refused(ros_nodes, rospy_client, tmp_path):
+    from geometry_msgs.msg import Pose2D
+
+    world = _write_world(tmp_path, WALL_WORLD)
+    client = _start(ros_nodes, rospy_client, f"_world_file:={world}")
+    try:
+        answer = _reset(client, use_start=True, start_pose=Pose2D(x=0.6, y=0.0, theta=0.0))
+        assert not answer.success and "in collision" in answer.message
+        assert client.process.alive()
+    finally:
+        client.close()

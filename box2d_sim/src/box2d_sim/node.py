@@ -18,6 +18,7 @@ namespaces (`ROS_NAMESPACE=w1 rosrun box2d_sim sim_node`), each with its own tf 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import sys
 import threading
@@ -36,9 +37,10 @@ from visualization_msgs.msg import MarkerArray
 
 from box2d_sim import ros_messages as rm
 from box2d_sim.config import load_dataclass
-from box2d_sim.errors import CommandError, ConfigError, SimError
+from box2d_sim.errors import CommandError, ConfigError, ScenarioError, SimError
+from box2d_sim.loaders import load_world
 from box2d_sim.msg import Collision
-from box2d_sim.simulation import Simulation, SimulationConfig
+from box2d_sim.simulation import Simulation, SimulationConfig, default_world_file
 from box2d_sim.srv import Reset, ResetResponse, Step, StepResponse
 
 
@@ -81,6 +83,44 @@ _NODE_KEYS = {
     "base_frame",
     "map_resolution",
 }
+
+
+# Settings only the scenario generator reads: with a world file they would be ignored.
+GENERATOR_ONLY = (
+    "arena_size",
+    "family",
+    "num_moving_obstacles",
+    "num_static_obstacles",
+    "physics_hz",
+    "robot_model",
+)
+
+
+def check_generator_params(params: Dict[str, Any], sim_config: SimulationConfig) -> None:
+    """ConfigError when a generator-only parameter is given for a world file (it would be
+    silently ignored: the file sets its own obstacles, physics and robots)."""
+    if sim_config.generate:
+        return
+    given = [key for key in GENERATOR_ONLY if key in params]
+    if given:
+        raise ConfigError(
+            f"~{given[0]}: only read by the scenario generator (~generate:=true); the world "
+            f"file {sim_config.world_file or 'default'} sets its own "
+            f"(given: {', '.join('~' + key for key in given)})"
+        )
+
+
+def with_file_start(sim_config: SimulationConfig) -> SimulationConfig:
+    """World files: the start pose as SimulationConfig.start_pose (checked by the simulation:
+    inside the world, footprint clear of obstacles), the file's own robot pose when none is
+    given, so that a file that puts the robot inside a box or outside its bounds is refused."""
+    if sim_config.generate or sim_config.start_pose is not None:
+        return sim_config
+    spec = load_world(sim_config.world_file or default_world_file())
+    entry = next((r for r in spec.robots if r.name == sim_config.robot_name), None)
+    if entry is None:
+        return sim_config  # Simulation names the missing robot
+    return dataclasses.replace(sim_config, start_pose=[float(v) for v in entry.pose])
 
 
 def split_params(params: Dict[str, Any]) -> Dict[str, Any]:
@@ -307,6 +347,7 @@ def read_config() -> Tuple[SimNodeConfig, SimulationConfig]:
         raise ConfigError("private parameters of sim_node must form a dictionary")
     node_config = load_dataclass(SimNodeConfig, split_params(params), where="~")
     sim_config = load_dataclass(SimulationConfig, node_config.simulation, where="~")
+    check_generator_params(node_config.simulation, sim_config)
     return node_config, sim_config
 
 
@@ -314,7 +355,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     rospy.init_node("sim", argv=argv if argv is not None else sys.argv)
     try:
         node_config, sim_config = read_config()
-        node = SimNode(node_config, sim_config)
+        file_start = sim_config.start_pose is None and not sim_config.generate
+        try:
+            node = SimNode(node_config, with_file_start(sim_config))
+        except ScenarioError as err:
+            if not file_start:
+                raise
+            where = f"the world file's pose of robot {sim_config.robot_name!r}"
+            raise ScenarioError(f"{where}: {err}") from None
     except SimError as err:
         rospy.logfatal("sim_node: %s", err)
         return 2

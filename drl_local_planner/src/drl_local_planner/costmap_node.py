@@ -29,7 +29,10 @@ Update policy (event-driven, so the lock-step training bridge sees one costmap p
   the grid is current (a standing robot in a static scene must not look like stale data).
 * ``header.stamp`` of grids and updates is the stamp of the scan that triggered the cycle:
   consumers measure data age with it.
-* A sensor's stamps going backwards (simulator reset, looping bag) clears the costmap.
+* A time jump back (ROS time going backwards, or a sensor's stamps going back by more than
+  ``~sensor_timeout``: a simulator restart, a looping bag) clears the costmap and the tf
+  buffer. A scan stamped a little before the last one of its sensor (out of order) is dropped
+  and counted; it never wipes the grid.
 * ``move_base/local_costmap/footprint`` (PolygonStamped in ``robot_base_frame``), latched.
 
 Malformed scans (see ``ros_grid.scan_from_msg``) are rejected with a throttled warning; no
@@ -65,6 +68,7 @@ from drl_local_planner.costmap import (
     grid_update_region,
 )
 from drl_local_planner.ros_grid import ScanError, grid_to_msg, scan_from_msg, update_to_msg
+from drl_local_planner.ros_time import StaticKeepingBuffer
 
 __all__ = ["CostmapNode", "CostmapNodeParams", "main"]
 
@@ -210,8 +214,11 @@ class CostmapNode:
         self._published_origin: Optional[Tuple[float, float]] = None
         self._published_stamp = rospy.Time(0)
         self._pending_stamp: Optional[rospy.Time] = None
+        self._last_now: Optional[float] = None
+        # Scans dropped per topic (out of order): counted and logged.
+        self.dropped: Dict[str, int] = {}
 
-        self.buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
+        self.buffer = StaticKeepingBuffer(cache_time=rospy.Duration(10.0))
         self.listener = tf2_ros.TransformListener(self.buffer)
 
         self.grid_pub = rospy.Publisher(
@@ -292,15 +299,29 @@ class CostmapNode:
             self._warn(f"tf:{sensor.topic}", f"scan on {sensor.topic} skipped: {exc}")
             return
         t = stamp.to_sec()
+        now = rospy.get_time()
         with self._lock:
+            clock_jumped = self._last_now is not None and now < self._last_now - 1e-3
+            self._last_now = now
             if sensor.stamp is not None and t < sensor.stamp:
+                back = sensor.stamp - t
+                if not clock_jumped and back <= self.params.sensor_timeout:
+                    # One late scan (reordered, a slow driver): not a new run of time.
+                    self.dropped[sensor.topic] = self.dropped.get(sensor.topic, 0) + 1
+                    self._warn(
+                        f"order:{sensor.topic}",
+                        f"scan on {sensor.topic} stamped {back:.3f} s before the last one: out "
+                        f"of order, dropped ({self.dropped[sensor.topic]} so far)",
+                    )
+                    return
                 rospy.loginfo(
-                    "costmap_node: %s went back in time (%.3f -> %.3f s): costmap cleared",
+                    "costmap_node: %s went back in time (%.3f -> %.3f s): costmap and tf cleared",
                     sensor.topic,
                     sensor.stamp,
                     t,
                 )
                 self._restart()
+                self.buffer.clear()
             if self._first_stamp is None:
                 self._first_stamp = t
             sensor.scan, sensor.pose, sensor.stamp = scan, sensor_pose, t

@@ -27,6 +27,7 @@ __all__ = [
     "GoalStatus",
     "ReplanSchedule",
     "compose",
+    "disc_blocked",
     "invert",
     "straight_path",
     "transform_path",
@@ -95,6 +96,25 @@ class GoalMonitor:
             return GoalStatus.ABORTED
         return GoalStatus.ACTIVE
 
+    def check_time(self, now: float) -> str:
+        """The limits alone, for a cycle without a robot pose (costmap, odom or tf missing):
+        no pose is no progress, so patience and the time limit run on as in :meth:`update`."""
+        if now - self.last_progress > self.patience + _SLACK:
+            self.reason = (
+                f"no progress for {now - self.last_progress:.1f} s "
+                f"(patience {self.patience:g} s) while inputs were missing"
+            )
+            return GoalStatus.ABORTED
+        if now - self.start_time > self.time_limit + _SLACK:
+            self.reason = f"goal not reached within {self.time_limit:g} s (inputs missing)"
+            return GoalStatus.ABORTED
+        return GoalStatus.ACTIVE
+
+    def shift_time(self, offset: float) -> None:
+        """Move every stored time by ``offset`` (the clock jumped: what elapsed stays counted)."""
+        self.start_time += offset
+        self.last_progress += offset
+
 
 class ReplanSchedule:
     """Replans at ``frequency`` per second of the given clock (0: once per goal, never again).
@@ -116,6 +136,10 @@ class ReplanSchedule:
             return True
         return False
 
+    def shift_time(self, offset: float) -> None:
+        """Move the last replan time by ``offset`` (the clock jumped)."""
+        self.last += offset
+
 
 def straight_path(
     start_xy: Sequence[float], goal_xy: Sequence[float], spacing: float = 0.1
@@ -125,3 +149,30 @@ def straight_path(
     goal = np.asarray(goal_xy[:2], dtype=np.float64)
     count = max(2, math.ceil(float(np.linalg.norm(goal - start)) / spacing) + 1)
     return np.linspace(start, goal, count)
+
+
+def disc_blocked(
+    grid: np.ndarray,
+    resolution: float,
+    origin: Sequence[float],
+    center: Sequence[float],
+    radius: float,
+    threshold: int,
+) -> bool:
+    """True when a cell of ``grid`` (OccupancyGrid values, ``grid[my, mx]``) whose centre lies
+    within ``radius`` of ``center`` holds a value >= ``threshold``; cells outside the grid
+    are not obstacles. The goal check of an external plan (move_base: a goal inside an
+    obstacle is refused)."""
+    arr = np.asarray(grid)
+    res = float(resolution)
+    cx, cy = float(center[0]) - float(origin[0]), float(center[1]) - float(origin[1])
+    reach = math.ceil(radius / res) + 1
+    mx0, my0 = math.floor(cx / res), math.floor(cy / res)
+    xs = np.arange(max(0, mx0 - reach), min(arr.shape[1], mx0 + reach + 1))
+    ys = np.arange(max(0, my0 - reach), min(arr.shape[0], my0 + reach + 1))
+    if xs.size == 0 or ys.size == 0:
+        return False
+    gx, gy = np.meshgrid((xs + 0.5) * res - cx, (ys + 0.5) * res - cy)
+    near = np.hypot(gx, gy) <= max(radius, 0.5 * res)
+    window = arr[ys[0] : ys[-1] + 1, xs[0] : xs[-1] + 1]
+    return bool(np.any(window[near] >= threshold))

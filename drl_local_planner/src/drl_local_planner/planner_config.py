@@ -59,6 +59,9 @@ class PlannerNodeConfig:
     costmap_timeout: float = 0.5
     odom_timeout: float = 0.5
     transform_tolerance: float = 0.3
+    clock_timeout: float = 0.5
+    """Wall seconds without the ROS clock advancing (sim time) after which the clock counts
+    as stopped: zero twist, as for stale data (the stamps' own clock cannot tell)."""
     robot_radius: float = 0.2
     max_v: float = 0.6
     max_w: float = 0.9
@@ -85,6 +88,7 @@ class PlannerNodeConfig:
             "odom_timeout",
             "scan_timeout",
             "transform_tolerance",
+            "clock_timeout",
             "robot_radius",
             "max_v",
             "max_w",

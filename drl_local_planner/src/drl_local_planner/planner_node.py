@@ -34,6 +34,7 @@ import tf2_ros
 from geometry_msgs.msg import Point, PoseStamped, Twist
 from move_base_msgs.msg import MoveBaseAction, MoveBaseFeedback, MoveBaseGoal, MoveBaseResult
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
@@ -54,11 +55,18 @@ from drl_local_planner.planner import (
     GoalStatus,
     ReplanSchedule,
     compose,
+    disc_blocked,
     invert,
     straight_path,
     transform_path,
 )
 from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
+from drl_local_planner.ros_time import (
+    StaticKeepingBuffer,
+    make_action_server_survive_time_jumps,
+    rebase_action_server,
+)
+from drl_local_planner.safety import ClockWatchdog
 
 
 class GoalRejected(Exception):
@@ -87,6 +95,26 @@ def transform_to_pose2d(transform) -> Tuple[float, float, float]:
     return pose2d_from_transform(transform.transform)
 
 
+class QuietSimpleActionClient(actionlib.SimpleActionClient):
+    """A SimpleActionClient that ignores the late status of goals it no longer tracks.
+
+    After ``send_goal`` replaces a goal, the server's next status still lists the old one
+    (finished goals stay listed for ``status_list_timeout``); the stock client logs "Got a
+    transition callback on a goal handle that we're not tracking" for it, an error that is
+    none. Transitions and feedback of the tracked goal are handled as before.
+    """
+
+    def _handle_transition(self, gh):
+        if gh != self.gh:
+            return
+        super()._handle_transition(gh)
+
+    def _handle_feedback(self, gh, feedback):
+        if gh != self.gh:
+            return
+        super()._handle_feedback(gh, feedback)
+
+
 class PlannerNode:
     def __init__(self, cfg: PlannerNodeConfig) -> None:
         self.cfg = cfg
@@ -109,11 +137,23 @@ class PlannerNode:
         self._grid: Optional[ros_grid.Grid] = None
         self._odom: Optional[Odometry] = None
         self._static_map: Optional[ros_grid.Grid] = None
-        self._external_plan: Optional[Tuple[str, np.ndarray, float]] = None
+        # (frame, points, stamp or None): None for stamp 0 ("now") or after a time jump.
+        self._external_plan: Optional[Tuple[str, np.ndarray, Optional[float]]] = None
+        self._plan_withdrawn = False  # an empty plan came: the global planner has no path
         self._scan: Optional[LaserScan] = None
         self._throttle: Dict[str, float] = {}
+        # Malformed messages dropped, per input: counted and logged, never kept.
+        self.dropped: Dict[str, int] = {}
+        # After a dropped full grid or update, the updates that follow patch a grid we do not
+        # hold: they wait for the next full grid (asked for by subscribing again).
+        self._await_full_grid = False
+        self._resubscribing = False
+        # The stamps' clock watched in wall time: a stopped or jumping sim clock.
+        self._sim_time = not rospy.rostime.is_wallclock()
+        self._clock = ClockWatchdog(cfg.clock_timeout)
+        self._time_shift = 0.0  # backward jumps since the goal loop last looked
 
-        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(10.0))
+        self.tf_buffer = StaticKeepingBuffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
         self._latest = rospy.Time(0)
         # Last published global plan (frame, points): an unchanged replan is not sent again.
@@ -129,14 +169,7 @@ class PlannerNode:
         self.stats_pub = rospy.Publisher("~cycle_stats", Float64MultiArray, queue_size=10)
 
         big = 2**24
-        rospy.Subscriber(
-            cfg.costmap_topic,
-            OccupancyGrid,
-            self._on_costmap,
-            queue_size=1,
-            buff_size=big,
-            tcp_nodelay=True,
-        )
+        self._costmap_sub = self._subscribe_costmap()
         from map_msgs.msg import OccupancyGridUpdate
 
         rospy.Subscriber(
@@ -147,45 +180,116 @@ class PlannerNode:
             buff_size=big,
             tcp_nodelay=True,
         )
-        rospy.Subscriber("odom", Odometry, self._on_odom, queue_size=1, tcp_nodelay=True)
+        self._odom_sub = rospy.Subscriber(
+            "odom", Odometry, self._on_odom, queue_size=1, tcp_nodelay=True
+        )
         rospy.Subscriber("map", OccupancyGrid, self._on_map, queue_size=1, buff_size=big)
         if cfg.use_external_plan:
             rospy.Subscriber(cfg.plan_topic, Path, self._on_external_plan, queue_size=1)
+        self._scan_sub = None
         if self.core.needs_scan:
-            rospy.Subscriber(cfg.scan_topic, LaserScan, self._on_scan, queue_size=1)
+            self._scan_sub = rospy.Subscriber(
+                cfg.scan_topic, LaserScan, self._on_scan, queue_size=1
+            )
+        if self._sim_time:
+            self._clock_sub = rospy.Subscriber(
+                "/clock", Clock, self._on_clock, queue_size=1, tcp_nodelay=True
+            )
 
         self.server = actionlib.SimpleActionServer(
             "move_base", MoveBaseAction, execute_cb=self._execute, auto_start=False
         )
         self.server.start()
-        self._goal_client = actionlib.SimpleActionClient("move_base", MoveBaseAction)
+        make_action_server_survive_time_jumps(self.server.action_server)
+        self._goal_client = QuietSimpleActionClient("move_base", MoveBaseAction)
         rospy.Subscriber("move_base_simple/goal", PoseStamped, self._on_simple_goal, queue_size=1)
         rospy.on_shutdown(self._publish_zero)
 
     # --- inputs ------------------------------------------------------------------------------
 
+    def _subscribe_costmap(self):
+        return rospy.Subscriber(
+            self.cfg.costmap_topic,
+            OccupancyGrid,
+            self._on_costmap,
+            queue_size=1,
+            buff_size=2**24,
+            tcp_nodelay=True,
+        )
+
     def _on_costmap(self, msg: OccupancyGrid) -> None:
         try:
             grid = ros_grid.grid_from_msg(msg)
         except ros_grid.GridError as err:
-            self._warn("grid", f"costmap rejected: {err}")
-            with self._lock:
-                self._grid = None  # never plan on a grid we could not read
+            # Dropped, never kept: the last valid grid stays, and the staleness guard decides
+            # (its stamp no longer advances). The updates that follow belong to the grid we
+            # could not read, so they wait for the next full one.
+            self._drop("costmap", f"costmap rejected, the last valid one kept: {err}")
             return
         with self._lock:
             self._grid = grid
+            self._await_full_grid = False
             self._new_costmap.notify_all()
 
     def _on_costmap_update(self, msg) -> None:
         with self._lock:
-            if self._grid is None:
+            if self._grid is None or self._await_full_grid:
                 return
             try:
                 self._grid = ros_grid.apply_update(self._grid, msg)
                 self._new_costmap.notify_all()
+                return
             except ros_grid.GridError as err:
-                self._warn("grid_update", f"costmap update rejected: {err}")
-                self._grid = None
+                reason = str(err)
+        self._drop("costmap_updates", f"costmap update rejected, the last grid kept: {reason}")
+
+    def _drop(self, name: str, text: str) -> None:
+        """Count and log one malformed message; a grid input then waits for a full grid."""
+        with self._lock:
+            self.dropped[name] = self.dropped.get(name, 0) + 1
+            count = self.dropped[name]
+            ask = name.startswith("costmap") and not self._resubscribing
+            if name.startswith("costmap"):
+                self._await_full_grid = True
+            if ask:
+                self._resubscribing = True
+        self._warn("drop:" + name, f"{text} ({count} dropped on {name} so far)")
+        if ask:
+            # costmap_2d sends its full grid to every new subscriber: subscribe again to get
+            # one (off this callback's thread; the old subscription must go first).
+            threading.Thread(target=self._resubscribe_costmap, daemon=True).start()
+
+    def _resubscribe_costmap(self) -> None:
+        try:
+            self._costmap_sub.unregister()
+            self._costmap_sub = self._subscribe_costmap()
+        finally:
+            with self._lock:
+                self._resubscribing = False
+
+    def _on_clock(self, msg: Clock) -> None:
+        jump = self._clock.observe(msg.clock.to_sec(), time.monotonic())
+        if jump is not None:
+            self._on_time_jump(jump)
+
+    def _on_time_jump(self, jump: float) -> None:
+        """ROS time went back (a simulator restart, a looping bag): what was heard before is
+        from another run. tf and the inputs start afresh; the action server carries on."""
+        rospy.logwarn(
+            "planner_node: time jumped back %.2f s: tf buffer, costmap and inputs reset, "
+            "the current goal goes on",
+            -jump,
+        )
+        self.tf_buffer.clear()
+        with self._lock:
+            self._grid, self._odom, self._scan = None, None, None
+            self._await_full_grid = False
+            if self._external_plan is not None:
+                frame, points, _ = self._external_plan
+                self._external_plan = (frame, points, None)  # any new plan is newer
+            self._time_shift += jump
+        self.core.stop(["time jumped back"])
+        rebase_action_server(self.server.action_server)
 
     def _on_odom(self, msg: Odometry) -> None:
         with self._lock:
@@ -205,16 +309,51 @@ class PlannerNode:
             self._static_map = grid
 
     def _on_external_plan(self, msg: Path) -> None:
+        stamp = msg.header.stamp.to_sec()
+        if not msg.poses:
+            # nav_core's convention: an empty plan is the global planner saying "no path".
+            with self._lock:
+                self._external_plan = None
+                self._plan_withdrawn = True
+            self._warn("plan_empty", f"empty plan on {self.cfg.plan_topic}: no path to follow")
+            return
         points = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses])
-        if points.size == 0 or not np.all(np.isfinite(points)):
-            self._warn("plan", "external plan rejected: empty or non-finite poses")
+        if not np.all(np.isfinite(points)):
+            self._drop("plan", "external plan rejected: non-finite poses")
             return
         with self._lock:
-            self._external_plan = (msg.header.frame_id, points, msg.header.stamp.to_sec())
+            held = self._external_plan
+            if held is not None and held[2] is not None and stamp and stamp < held[2]:
+                older = held[2] - stamp
+                reason = f"external plan stamped {older:.3f} s before the one held: out of order"
+            else:
+                reason = ""
+                self._external_plan = (msg.header.frame_id, points, stamp if stamp else None)
+                self._plan_withdrawn = False
+        if reason:
+            self._drop("plan", f"{reason}, dropped")
 
     def _on_simple_goal(self, msg: PoseStamped) -> None:
         # move_base wraps move_base_simple/goal into an action goal the same way.
         self._goal_client.send_goal(MoveBaseGoal(target_pose=msg))
+
+    def _input_fault(self) -> Optional[str]:
+        """Why no input can be trusted this cycle, whatever the stamps say, or None: the sim
+        clock stopped (wall time), or the publisher of an input is gone (a crashed node: its
+        last message would stay 'fresh' for a whole timeout)."""
+        if self._sim_time:
+            if self._clock_sub.get_num_connections() == 0:
+                return "no /clock publisher connected (simulator gone?)"
+            reason = self._clock.stalled(time.monotonic())
+            if reason:
+                return reason
+        if self._costmap_sub.get_num_connections() == 0 and not self._resubscribing:
+            return f"no publisher connected on {self.cfg.costmap_topic}"
+        if self._odom_sub.get_num_connections() == 0:
+            return "no publisher connected on odom"
+        if self._scan_sub is not None and self._scan_sub.get_num_connections() == 0:
+            return f"no publisher connected on {self.cfg.scan_topic}"
+        return None
 
     # --- helpers -----------------------------------------------------------------------------
 
@@ -230,16 +369,19 @@ class PlannerNode:
     def _lookup(
         self, target: str, source: str, timeout: float = 0.05
     ) -> Tuple[Tuple[float, float, float], float]:
-        """((x, y, yaw) of `source` in `target`, stamp of the newest transform); tf2 errors."""
-        try:
-            # The usual case, the transform is there: ask the tf core once. lookup_transform
-            # would first poll can_transform, which answers the same at a multiple of the cost.
-            transform = self.tf_buffer.lookup_transform_core(target, source, self._latest)
-        except tf2_ros.TransformException:
-            # Not (yet) available: wait for it up to the timeout, as before.
-            transform = self.tf_buffer.lookup_transform(
-                target, source, self._latest, rospy.Duration(timeout)
-            )
+        """((x, y, yaw) of `source` in `target`, stamp of the newest transform); tf2 errors.
+
+        Waits up to `timeout` seconds of *wall* time: tf2's own wait runs on ROS time, which
+        never ends when the sim clock has stopped."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                transform = self.tf_buffer.lookup_transform_core(target, source, self._latest)
+                break
+            except tf2_ros.TransformException:
+                if time.monotonic() >= deadline or rospy.is_shutdown():
+                    raise
+                time.sleep(0.005)
         return transform_to_pose2d(transform), transform.header.stamp.to_sec()
 
     def _plan(self, goal_xy: Tuple[float, float]) -> np.ndarray:
@@ -251,8 +393,9 @@ class PlannerNode:
         except tf2_ros.TransformException as err:
             raise GoalRejected(f"no robot pose in {cfg.global_frame}: {err}") from None
         with self._lock:
-            static_map, external = self._static_map, self._external_plan
+            static_map, external, grid = self._static_map, self._external_plan, self._grid
         if cfg.use_external_plan:
+            self._check_goal_free(goal_xy, static_map, grid)
             if external is None:
                 raise GoalRejected(f"no plan received on {cfg.plan_topic}")
             frame, points, _ = external
@@ -279,6 +422,39 @@ class PlannerNode:
             )
         except PlanningError as err:
             raise GoalRejected(str(err)) from None
+
+    def _check_goal_free(self, goal_xy, static_map, grid) -> None:
+        """GoalRejected when the goal lies in an obstacle of the static map (inflated by the
+        robot radius, as the A* planner checks) or on a lethal or inscribed costmap cell: an
+        external plan does not make such a goal reachable."""
+        cfg = self.cfg
+        if static_map is not None and (
+            not static_map.frame_id or static_map.frame_id == cfg.global_frame
+        ):
+            occupied = 65  # global_planner's occupied threshold
+            if disc_blocked(
+                static_map.data,
+                static_map.resolution,
+                static_map.origin,
+                goal_xy,
+                cfg.robot_radius,
+                occupied,
+            ):
+                raise GoalRejected(
+                    f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is inside an obstacle of the "
+                    f"map (inflated by robot radius {cfg.robot_radius:.2f})"
+                )
+        if grid is not None:
+            try:
+                to_local, _ = self._lookup(grid.frame_id, cfg.global_frame)
+            except tf2_ros.TransformException:
+                return
+            local = transform_path(np.asarray([goal_xy], dtype=np.float64), to_local)[0]
+            if disc_blocked(grid.data, grid.resolution, grid.origin, local, 0.0, 99):
+                raise GoalRejected(
+                    f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is inside an obstacle of the "
+                    "local costmap"
+                )
 
     def _goal_in_global_frame(self, pose: PoseStamped) -> Tuple[float, float]:
         check_goal_pose(pose)
@@ -310,7 +486,8 @@ class PlannerNode:
         now = rospy.get_time()
         monitor = goal_monitor(self.cfg, goal_xy, now)
         replan = ReplanSchedule(self.cfg.planner_frequency, now)
-        rate = rospy.Rate(self.cfg.controller_frequency, reset=True)
+        with self._lock:
+            self._time_shift = 0.0
         rospy.loginfo("new goal (%.2f, %.2f) in %s", goal_xy[0], goal_xy[1], self.cfg.global_frame)
         while not rospy.is_shutdown():
             if self.server.is_preempt_requested():
@@ -318,14 +495,28 @@ class PlannerNode:
                 self.server.set_preempted(result, "preempted by a new goal or a cancel")
                 return
             now = rospy.get_time()
-            status, robot_xy = self._cycle(path, monitor, now)
-            if robot_xy is not None:
+            with self._lock:
+                shift, self._time_shift = self._time_shift, 0.0
+                withdrawn = self.cfg.use_external_plan and self._plan_withdrawn
+            if shift:
+                # The clock jumped back: the goal's elapsed time and patience stay counted.
+                monitor.shift_time(shift)
+                replan.shift_time(shift)
+            if withdrawn:
+                self._publish_zero()
+                reason = f"the global planner sent an empty plan on {self.cfg.plan_topic}"
+                rospy.logwarn("goal aborted: %s", reason)
+                self.server.set_aborted(result, reason)
+                return
+            status, robot_pose = self._cycle(path, monitor, now)
+            if robot_pose is not None:
                 feedback = MoveBaseFeedback()
                 feedback.base_position.header.frame_id = self.cfg.global_frame
                 feedback.base_position.header.stamp = rospy.Time.from_sec(now)
-                feedback.base_position.pose.position.x = robot_xy[0]
-                feedback.base_position.pose.position.y = robot_xy[1]
-                feedback.base_position.pose.orientation.w = 1.0
+                feedback.base_position.pose.position.x = robot_pose[0]
+                feedback.base_position.pose.position.y = robot_pose[1]
+                feedback.base_position.pose.orientation.z = math.sin(robot_pose[2] / 2.0)
+                feedback.base_position.pose.orientation.w = math.cos(robot_pose[2] / 2.0)
                 self.server.publish_feedback(feedback)
             if status == GoalStatus.SUCCEEDED:
                 self._publish_zero()
@@ -342,24 +533,33 @@ class PlannerNode:
                     self._publish_path(path)
                 except GoalRejected as err:
                     self._warn("replan", f"replanning failed, keeping the old plan: {err}")
-            try:
-                self._wait_for_next_cycle(rate, now)
-            except rospy.ROSInterruptException:
-                break
+            self._wait_for_next_cycle(now)
         self._publish_zero()
         if self.server.is_active():
             self.server.set_aborted(result, "planner shutting down")
 
-    def _wait_for_next_cycle(self, rate, cycle_start: float) -> None:
-        if not self.cfg.cycle_on_costmap:
-            rate.sleep()
-            return
-        # No faster than controller_frequency: a new map within the period waits its turn.
+    def _wait_for_next_cycle(self, cycle_start: float) -> None:
+        """Until the next cycle is due: one period of ROS time after `cycle_start` (with
+        `cycle_on_costmap`, from 0.9 of it on, as soon as a new costmap is there).
+
+        Every wait is bounded in wall time as well, so neither a stopped clock nor a time jump
+        holds the loop: with the clock stopped (or its publisher gone) a cycle still runs each
+        period of wall time, and that cycle sends zero. Never raises on a time jump.
+        """
+        wall_start = time.monotonic()
         with self._lock:
             stamp = self._grid.stamp if self._grid is not None else None
-        earliest = cycle_start + 0.9 * self.period
-        while rospy.get_time() < earliest and not rospy.is_shutdown():
-            rospy.sleep(0.002)
+        fraction = 0.9 if self.cfg.cycle_on_costmap else 1.0
+        due = cycle_start + fraction * self.period
+        while not rospy.is_shutdown() and not self.server.is_preempt_requested():
+            now = rospy.get_time()
+            if now >= due or now < cycle_start - 1e-3:
+                break
+            if time.monotonic() - wall_start >= self.period and self._input_fault():
+                return
+            time.sleep(0.002)
+        if not self.cfg.cycle_on_costmap:
+            return
         with self._lock:
             current = self._grid.stamp if self._grid is not None else None
             if current == stamp:
@@ -368,16 +568,29 @@ class PlannerNode:
                 self._new_costmap.wait(timeout=self.period)
 
     def _cycle(self, path_global: np.ndarray, monitor: GoalMonitor, now: float):
-        """One control cycle; publishes cmd_vel. Returns (goal status, robot xy in global)."""
+        """One control cycle; publishes cmd_vel. Returns (goal status, robot (x, y, yaw) in the
+        global frame, or None when unknown)."""
         cfg = self.cfg
         t0 = time.perf_counter()
+        fault = self._input_fault()
+        if fault:
+            self._warn("fault", f"{fault}: zero twist")
+            self.core.stop([fault])
+            self._publish_zero()
+            stalled = self._clock.stalled_for(time.monotonic()) if self._sim_time else 0.0
+            if stalled > cfg.controller_patience:
+                # Patience runs on wall time while the ROS clock stands still.
+                monitor.reason = f"no progress: {fault} for {stalled:.1f} s"
+                return GoalStatus.ABORTED, None
+            return monitor.check_time(now), None
         with self._lock:
             grid, odom, scan_msg = self._grid, self._odom, self._scan
         if grid is None or odom is None:
             missing = "costmap" if grid is None else "odom"
             self._warn("missing", f"no valid {missing} yet: zero twist")
+            self.core.stop([f"no {missing}"])
             self._publish_zero()
-            return GoalStatus.ACTIVE, None
+            return monitor.check_time(now), None
         try:
             robot_local, tf_stamp = self._lookup(grid.frame_id, cfg.robot_base_frame)
             global_to_local, _ = self._lookup(grid.frame_id, cfg.global_frame)
@@ -387,10 +600,10 @@ class PlannerNode:
             self._warn("tf", f"tf lookup failed: {err}: zero twist")
             self.core.stop(["tf"])
             self._publish_zero()
-            return GoalStatus.ACTIVE, None
+            return monitor.check_time(now), None
         status = monitor.update(now, robot_global[:2])
         if status != GoalStatus.ACTIVE:
-            return status, robot_global[:2]
+            return status, robot_global
         stamps = {"costmap": grid.stamp, "odom": odom.header.stamp.to_sec()}
         if now - tf_stamp > cfg.transform_tolerance:
             self._warn(
@@ -400,7 +613,7 @@ class PlannerNode:
             )
             self.core.stop(["tf too old"])
             self._publish_zero()
-            return status, robot_global[:2]
+            return status, robot_global
         path_local = self._plan_in(path_global, global_to_local)
         scan = None
         if self.core.needs_scan:
@@ -430,7 +643,7 @@ class PlannerNode:
             self._warn("safety", "command zeroed: " + "; ".join(decision.reasons))
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
         self._publish_debug(decision, grid.frame_id, robot_local)
-        return status, robot_global[:2]
+        return status, robot_global
 
     def _scan_in(self, msg: Optional[LaserScan], frame: str):
         """(ScanView in `frame`, its stamp) or (None, None): a missing, malformed or

@@ -26,6 +26,7 @@ from drl_local_planner.observation import point_in_polygon
 
 __all__ = [
     "ZERO_TWIST",
+    "ClockWatchdog",
     "CostmapView",
     "SafetyConfig",
     "SafetyError",
@@ -106,6 +107,53 @@ class StalenessGuard:
                 return f"{name} is {age:.3f} s old (timeout {timeout:.3f} s)"
             if -age > timeout:
                 return f"{name} is stamped {-age:.3f} s in the future (timeout {timeout:.3f} s)"
+        return None
+
+
+class ClockWatchdog:
+    """The clock the stamps are in (sim time), watched against one that always runs (wall).
+
+    The staleness guard compares stamps with the stamps' own clock; when that clock stops (a
+    simulator killed or paused), every input looks as fresh as it was. :meth:`observe` is
+    called often with both clocks; :meth:`stalled` says when the watched clock has not advanced
+    for ``timeout`` seconds of the running one, and :meth:`observe` reports a jump backwards
+    (a simulator restart, a looping bag) by returning its size.
+    """
+
+    def __init__(self, timeout: float, jump_tolerance: float = 1e-3) -> None:
+        self.timeout = _positive(timeout, "clock timeout")
+        self.jump_tolerance = _positive(jump_tolerance, "jump tolerance", allow_zero=True)
+        self.last_time: Optional[float] = None
+        self.last_advance: Optional[float] = None
+        self.jumps = 0
+
+    def observe(self, now: float, wall_now: float) -> Optional[float]:
+        """Record a reading of the watched clock at ``wall_now``; the jump (s, < 0) when it
+        went backwards, else None."""
+        now, wall_now = float(now), float(wall_now)
+        last = self.last_time
+        if last is not None and now < last - self.jump_tolerance:
+            self.last_time, self.last_advance = now, wall_now
+            self.jumps += 1
+            return now - last
+        if last is None or now > last:
+            self.last_time, self.last_advance = now, wall_now
+        return None
+
+    def stalled_for(self, wall_now: float) -> float:
+        """Seconds of the running clock since the watched one last advanced (0 before any)."""
+        if self.last_advance is None:
+            return 0.0
+        return max(0.0, float(wall_now) - self.last_advance)
+
+    def stalled(self, wall_now: float) -> Optional[str]:
+        """None while the watched clock runs, else why not."""
+        age = self.stalled_for(wall_now)
+        if age > self.timeout:
+            return (
+                f"clock stopped: no advance for {age:.2f} s of wall time "
+                f"(clock_timeout {self.timeout:g} s)"
+            )
         return None
 
 
