@@ -461,3 +461,30 @@ def test_bringup_refuses_a_real_time_factor_of_zero_and_checks_the_start(capsys)
     assert "--start needs --world" in capsys.readouterr().err
     opts = _parse_options(["--planner", "dwa", "--real-time-factor", "2"])
     assert (opts.planner, opts.real_time_factor, opts.start) == ("dwa", 2.0, None)
+
+
+def test_trajectory_png_legend_stays_short_with_many_goals(tmp_path, monkeypatch):
+    """Finding 7: a 70-goal soak drew 70 legend rows; past LEGEND_GOALS the goals share a
+    colour bar and the legend keeps start, collisions and goals."""
+    import matplotlib.pyplot as plt
+
+    from drl_local_planner.bringup import LEGEND_GOALS
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    rng = np.random.default_rng(0)
+    goals = [tuple(p) for p in rng.uniform(0, 10, size=(70, 2))]
+    segments = [rng.uniform(0, 10, size=(5, 2)) for _ in goals]
+    out = tmp_path / "many.png"
+    draw_trajectory_png(out, segments, goals, start=(1.0, 1.0), collision_xy=np.ones((1, 2)))
+    assert out.stat().st_size > 0
+    labels = [t.get_text() for t in figures[0].axes[0].get_legend().get_texts()]
+    assert labels == ["start", "collision", "goals"]
+    assert any(ax.get_ylabel() == "goal number" for ax in figures[0].axes)
+    figures.clear()
+    few = goals[:LEGEND_GOALS]
+    draw_trajectory_png(tmp_path / "few.png", segments[:LEGEND_GOALS], few, start=(1.0, 1.0))
+    labels = [t.get_text() for t in figures[0].axes[0].get_legend().get_texts()]
+    assert labels[:LEGEND_GOALS] == [f"goal {i + 1}" for i in range(LEGEND_GOALS)]
+    for fig in figures:
+        fig.clf()

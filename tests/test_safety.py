@@ -160,10 +160,18 @@ def test_stop_zone_rectangular_footprint_turning_into_a_wall():
     assert zone.check(view(wall), (0.0, 0.3)) is None
 
 
-def test_stop_zone_footprint_already_touching_blocks_motion():
+def test_stop_zone_in_contact_lets_the_robot_move_away_only():
+    """Finding 6: 2 cm into a table corner, the old zone blocked every command for ever."""
     zone = StopZone(footprint_radius=0.2, horizon=0.2)
     grid = grid_with([(50, 43)])  # x in [2.15, 2.20): inside the footprint now
-    assert zone.check(view(grid), (0.0, 0.5)) is not None
+    assert zone.in_contact(view(grid)) and not zone.in_contact(view(grid_with()))
+    pressing = zone.check(view(grid), (0.3, 0.0))
+    assert pressing is not None and "press further in" in pressing
+    assert zone.check(view(grid), (-0.1, 0.0)) is None  # backing away
+    # Away from one contact but into another lethal cell: still stopped.
+    two = grid_with([(50, 43), (50, 35)])  # the second just behind the footprint
+    reason = zone.check(view(two), (-0.3, 0.0))
+    assert reason is not None and "another lethal cell" in reason
 
 
 def test_stop_zone_arc_matches_the_unicycle():

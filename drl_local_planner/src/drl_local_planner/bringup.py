@@ -326,6 +326,10 @@ def format_summary(summary: Dict[str, Any]) -> str:
     )
 
 
+LEGEND_GOALS = 10
+"""Most goals the trajectory legend lists one by one."""
+
+
 def draw_trajectory_png(
     path: Union[str, Path],
     segments: Sequence[np.ndarray],
@@ -352,15 +356,35 @@ def draw_trajectory_png(
             h, w = g.shape
             extent = (origin[0], origin[0] + w * resolution, origin[1], origin[1] + h * resolution)
             ax.imshow(image, cmap="gray", vmin=0.0, vmax=1.0, origin="lower", extent=extent)
-        colours = plt.get_cmap("tab10")
+        count = max(len(segments), len(goals))
+        # Up to LEGEND_GOALS goals: one legend row each. More (a soak): one colour per goal
+        # along a colour bar, so the legend stays three rows whatever the tour.
+        per_goal = count <= LEGEND_GOALS
+        if per_goal:
+            tab10 = plt.get_cmap("tab10")
+
+            def colours(i):
+                return tab10(i % 10)
+        else:
+            ramp = plt.get_cmap("viridis")
+
+            def colours(i):
+                return ramp(i / max(count - 1, 1))
+
         for i, segment in enumerate(segments):
             seg = np.asarray(segment, dtype=float).reshape(-1, 2)
             if seg.shape[0]:
-                colour = colours(i % 10)
-                ax.plot(seg[:, 0], seg[:, 1], "-", color=colour, lw=2, label=f"goal {i + 1}")
+                label = f"goal {i + 1}" if per_goal else None
+                ax.plot(seg[:, 0], seg[:, 1], "-", color=colours(i), lw=2, label=label)
         for i, (gx, gy) in enumerate(goals):
-            ax.plot(gx, gy, "*", ms=16, color=colours(i % 10), markeredgecolor="k")
-            ax.annotate(str(i + 1), (gx, gy), textcoords="offset points", xytext=(7, 7))
+            ax.plot(gx, gy, "*", ms=16 if per_goal else 9, color=colours(i), markeredgecolor="k")
+            if per_goal:
+                ax.annotate(str(i + 1), (gx, gy), textcoords="offset points", xytext=(7, 7))
+        if not per_goal:
+            scale = matplotlib.cm.ScalarMappable(
+                norm=matplotlib.colors.Normalize(vmin=1, vmax=count), cmap=ramp
+            )
+            fig.colorbar(scale, ax=ax, fraction=0.04, pad=0.02, label="goal number")
         if start is not None:
             ax.plot(start[0], start[1], "o", ms=10, color="limegreen", markeredgecolor="k",
                     label="start")  # fmt: skip
@@ -774,13 +798,15 @@ def _start_nodes(group: ProcessGroup, opts: _Options) -> None:
 
 def _drive(opts: _Options, group: ProcessGroup) -> Dict[str, Any]:
     """The rospy part: wait for the graph, send the goals, collect what happened."""
-    import actionlib
     import rospy
     from move_base_msgs.msg import MoveBaseAction
 
     rospy.init_node("bringup", argv=["bringup"], anonymous=True, disable_signals=True)
     observer = _Observer()
-    client = actionlib.SimpleActionClient("move_base", MoveBaseAction)
+    from drl_local_planner.planner_node import QuietSimpleActionClient
+
+    # A replaced goal's late status is not an error (the stock client logs one per goal).
+    client = QuietSimpleActionClient("move_base", MoveBaseAction)
     run: Dict[str, Any] = {"results": [], "error": None, "observer": observer, "planner": {}}
     try:
         _wait_ready(group, observer, client, opts.bag, opts.setup_timeout)

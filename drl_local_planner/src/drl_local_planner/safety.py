@@ -226,9 +226,13 @@ class StopZone:
 
     The footprint (circle of ``footprint_radius`` or a polygon in the robot frame) is sampled
     at points no further apart than half a grid cell, inside and on the edge; the arc is
-    sampled at poses no further apart than half a cell at the footprint's edge. The current
-    pose counts too: a robot whose footprint already touches a lethal cell gets no motion
-    (recovery is the planner's job, not the filter's). Cells outside the grid are not lethal.
+    sampled at poses no further apart than half a cell at the footprint's edge. Cells outside
+    the grid are not lethal.
+
+    A footprint that already touches lethal cells (a bump, a start in contact) may still move
+    *away*: a command passes when no pose along its arc touches a lethal cell the footprint
+    does not touch now, and the robot's centre never comes closer to the cells it touches. So
+    backing out or turning in place is let through, pressing further in is not.
     """
 
     def __init__(
@@ -337,9 +341,44 @@ class StopZone:
         hit[inside] = grid[my[inside], mx[inside]] >= self.lethal
         if not np.any(hit):
             return None
+        if np.any(hit[0]):
+            return self._escape(hit, mx, my, poses, origin, res)
         k = int(np.argmax(np.any(hit, axis=1)))
         t = self.horizon * k / (poses.shape[0] - 1)
         return f"stop zone: footprint would touch a lethal cell after {t:.2f} s"
+
+    def _escape(self, hit, mx, my, poses, origin, res) -> Optional[str]:
+        """In contact now: None when the arc moves away (see the class docstring)."""
+        cols, rows = mx[0][hit[0]], my[0][hit[0]]
+        touched = set(zip(cols.tolist(), rows.tolist()))
+        centres = np.stack([origin[0] + (cols + 0.5) * res, origin[1] + (rows + 0.5) * res], 1)
+
+        def clearance(k: int) -> float:
+            d = np.hypot(centres[:, 0] - poses[k, 0], centres[:, 1] - poses[k, 1])
+            return float(d.min())
+
+        start = clearance(0)
+        n_poses = poses.shape[0]
+        for k in range(1, n_poses):
+            t = self.horizon * k / (n_poses - 1)
+            if not set(zip(mx[k][hit[k]].tolist(), my[k][hit[k]].tolist())) <= touched:
+                return f"stop zone: in contact, and would touch another lethal cell after {t:.2f} s"
+            if clearance(k) < start - 1e-9:
+                return f"stop zone: in contact, and would press further in after {t:.2f} s"
+        return None
+
+    def in_contact(self, costmap: CostmapView) -> bool:
+        """True when the footprint at the robot pose touches a lethal cell."""
+        grid = np.asarray(costmap.grid)
+        res = float(costmap.resolution)
+        pts = self.footprint_points(res / 2.0)
+        x, y, th = (float(v) for v in costmap.robot_pose)
+        wx = x + math.cos(th) * pts[:, 0] - math.sin(th) * pts[:, 1]
+        wy = y + math.sin(th) * pts[:, 0] + math.cos(th) * pts[:, 1]
+        mx = np.floor((wx - costmap.origin_xy[0]) / res).astype(np.int64)
+        my = np.floor((wy - costmap.origin_xy[1]) / res).astype(np.int64)
+        inside = (mx >= 0) & (mx < grid.shape[1]) & (my >= 0) & (my < grid.shape[0])
+        return bool(np.any(grid[my[inside], mx[inside]] >= self.lethal))
 
 
 # --------------------------------------------------------------------------- composition
