@@ -13,3 +13,6 @@ catkin_package(CATKIN_DEPENDS message_runtime std_msgs geometry_msgs)
 
 catkin_install_python(PROGRAMS scripts/sim_node
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+
+install(DIRECTORY worlds models launch
+  DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

@@ -14,5 +14,5 @@ catkin_install_python(PROGRAMS
   scripts/bag_eval
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 
-install(DIRECTORY rviz models config
+install(DIRECTORY rviz models config launch
   DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

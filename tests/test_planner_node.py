@@ -31,6 +31,7 @@ class FakeRobot:
         updates: bool = False,
         silent: Tuple[str, ...] = (),
         costmap_frame: str = "odom",
+        contact: bool = False,
     ) -> None:
         """`sim_clock`: publish `{ns}/clock` and stamp everything with that clock (which runs
         with wall time from 1000 s, can stop and jump back). `updates`: like costmap_2d, a
@@ -56,6 +57,7 @@ class FakeRobot:
         self._frozen_at = None
         self.costmap_value = 0
         self.obstacle_ahead = obstacle_ahead
+        self.contact = contact
         self.updates = updates
         self.cmds: List = []
         self.cmd_times: List[float] = []
@@ -140,6 +142,8 @@ class FakeRobot:
         grid = np.full((60, 60), self.costmap_value, dtype=np.int8)
         if self.obstacle_ahead:
             grid[25:35, 33:35] = 100  # 0.3-0.5 m ahead of the robot
+        if self.contact:
+            grid[29:31, 31] = 100  # 0.1 m ahead: inside the 0.2 m footprint
         msg = OccupancyGrid()
         msg.header.frame_id = self.costmap_frame
         msg.header.stamp = self.now()
@@ -895,3 +899,92 @@ def test_quiet_client_ignores_late_status_of_an_old_goal(rospy_client, monkeypat
     quiet._handle_transition(old_handle)
     quiet._handle_feedback(old_handle, None)
     assert errors == []
+
+
+def test_start_touching_an_obstacle_plans_from_the_nearest_free_cell(ros_nodes, rospy_client):
+    """Finding 6: touching an obstacle, every goal was refused ('start is inside an
+    obstacle'); now the plan starts at the nearest free cell."""
+    robot, client, process = start_planner(ros_nodes, rospy_client)
+    plans: List = []
+    from nav_msgs.msg import Path
+
+    sub = rospy_client.Subscriber(f"{robot.ns}/planner/global_plan", Path, plans.append)
+    try:
+        robot.pose[:] = [2.88, 5.25, 0.0]  # 0.12 m from the block at x = 3.0: in contact
+        time.sleep(0.5)
+        client.send_goal(_goal(1.0, 1.0))
+        _wait_for(lambda: plans, 10.0, "a plan", process)
+        first = plans[-1].poses[0].pose.position
+        assert (first.x, first.y) == (pytest.approx(2.88), pytest.approx(5.25))
+        assert client.get_state() == 1, client.get_goal_status_text()  # ACTIVE
+        assert "in contact: planning from" in process.log()
+        client.cancel_all_goals()
+    finally:
+        sub.unregister()
+        robot.close()
+
+
+def test_recovery_backs_off_then_aborts_naming_what_was_tried(ros_nodes, rospy_client):
+    """Finding 6: in contact with an obstacle ahead, patience runs out; the back-off drives
+    along the reverse of the motion (the stop zone lets it move away), then the goal ends."""
+    robot, client, process = start_planner(
+        ros_nodes,
+        rospy_client,
+        "_controller_patience:=1.0",
+        "_recovery_behaviors:=[clear_costmap, back_off]",
+        contact=True,
+    )
+    try:
+        state, text, status = _send_and_wait(client, _goal(5.0, 1.0), timeout=20.0)
+        assert state == status.ABORTED, text
+        assert "recovery behaviours tried: clear_costmap, back_off" in text, text
+        backs = [c for c in robot.cmds if c.linear.x < 0.0]
+        assert backs and all(c.linear.x == pytest.approx(-0.1) for c in backs)
+        assert "recovery: back_off" in process.log()
+        assert _zero(robot.cmds[-1])
+    finally:
+        robot.close()
+
+
+def test_move_base_services_make_plan_clear_costmaps_and_current_goal(ros_nodes, rospy_client):
+    """move_base parity: make_plan (nav_msgs/GetPlan), clear_costmaps (forwarded to the
+    costmap's own service) and the latched current_goal."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.srv import GetPlan
+    from std_srvs.srv import Empty, EmptyResponse
+
+    robot, client, process = start_planner(ros_nodes, rospy_client)
+    ns = robot.ns
+    cleared = []
+    costmap_clear = rospy_client.Service(
+        f"{ns}/costmap/clear_costmaps", Empty, lambda req: cleared.append(1) or EmptyResponse()
+    )
+    goals: List = []
+    sub = rospy_client.Subscriber(f"{ns}/move_base/current_goal", PoseStamped, goals.append)
+    try:
+        rospy_client.wait_for_service(f"{ns}/move_base/make_plan", timeout=10.0)
+        make_plan = rospy_client.ServiceProxy(f"{ns}/move_base/make_plan", GetPlan)
+        start, goal = PoseStamped(), PoseStamped()
+        start.header.frame_id = goal.header.frame_id = "map"
+        start.pose.position.x, start.pose.position.y = 1.0, 1.0
+        goal.pose.position.x, goal.pose.position.y = 5.0, 6.0
+        start.pose.orientation.w = goal.pose.orientation.w = 1.0
+        plan = make_plan(start=start, goal=goal, tolerance=0.0).plan
+        xy = [(p.pose.position.x, p.pose.position.y) for p in plan.poses]
+        assert plan.header.frame_id == "map" and len(xy) > 10
+        assert xy[0] == (1.0, 1.0) and xy[-1] == (5.0, 6.0)
+        goal.pose.position.x, goal.pose.position.y = 3.25, 5.25  # inside the block
+        assert make_plan(start=start, goal=goal, tolerance=0.0).plan.poses == []
+        rospy_client.ServiceProxy(f"{ns}/move_base/clear_costmaps", Empty)()
+        assert cleared == [1]
+        client.send_goal(_goal(4.0, 2.0, q=(0.0, 0.0, math.sin(0.3), math.cos(0.3))))
+        _wait_for(lambda: goals, 10.0, "current_goal", process)
+        q = goals[-1].pose.orientation
+        assert goals[-1].header.frame_id == "map"
+        assert (goals[-1].pose.position.x, goals[-1].pose.position.y) == (4.0, 2.0)
+        assert (q.z, q.w) == (pytest.approx(math.sin(0.3)), pytest.approx(math.cos(0.3)))
+        client.cancel_all_goals()
+    finally:
+        sub.unregister()
+        costmap_clear.shutdown()
+        robot.close()

@@ -405,3 +405,40 @@ def test_a_reset_start_inside_an_obstacle_is_refused(ros_nodes, rospy_client, tm
         assert client.process.alive()
     finally:
         client.close()
+
+
+@pytest.mark.parametrize("publish", [True, False])
+def test_publish_map_odom_tf_switch(ros_nodes, rospy_client, publish):
+    """~publish_map_odom_tf:=false leaves map -> odom to amcl or SLAM."""
+    from tf2_msgs.msg import TFMessage
+
+    ns = ros_nodes.namespace
+    statics: List = []
+    sub = rospy_client.Subscriber(f"{ns}/tf_static", TFMessage, statics.append)
+    client = _start(ros_nodes, rospy_client, f"_publish_map_odom_tf:={str(publish).lower()}")
+    try:
+        _wait_for(lambda: statics, 10.0, "tf_static", client.process)
+        pairs = {(t.header.frame_id, t.child_frame_id) for m in statics for t in m.transforms}
+        assert (("map", "odom") in pairs) == publish
+        assert ("base_link", "laser") in pairs
+    finally:
+        sub.unregister()
+        client.close()
+
+
+def test_launch_files_name_the_nodes_rosrun_starts():
+    import subprocess
+
+    def nodes(*args):
+        out = subprocess.run(
+            ["roslaunch", "--nodes", *args], capture_output=True, text=True, timeout=60
+        )
+        assert out.returncode == 0, out.stderr
+        return sorted(out.stdout.split())
+
+    assert nodes("box2d_sim", "sim.launch") == ["/sim"]
+    assert nodes("drl_local_planner", "navigation.launch", "sim:=true") == [
+        "/costmap",
+        "/planner",
+        "/sim",
+    ]

@@ -59,6 +59,8 @@ class SimNodeConfig:
     base_frame: str = "base_link"
     map_resolution: float = 0.05
     """Cell size of the latched `map` raster of the static world [m]."""
+    publish_map_odom_tf: bool = True
+    """Publish the identity map -> odom on tf_static; false when amcl or SLAM provides it."""
     simulation: Dict[str, Any] = field(default_factory=dict)
     """Everything about the world itself; see box2d_sim.simulation.SimulationConfig."""
 
@@ -82,6 +84,7 @@ _NODE_KEYS = {
     "odom_frame",
     "base_frame",
     "map_resolution",
+    "publish_map_odom_tf",
 }
 
 
@@ -243,7 +246,11 @@ class SimNode:
                 grid, self.config.map_resolution, origin, self.config.map_frame, stamp
             )
         )
-        statics = [rm.transform(self.config.map_frame, self.config.odom_frame, (0, 0, 0), stamp)]
+        statics = []
+        if self.config.publish_map_odom_tf:
+            statics.append(
+                rm.transform(self.config.map_frame, self.config.odom_frame, (0, 0, 0), stamp)
+            )
         for frame, offset in self.sim.sensor_frames():
             statics.append(rm.transform(self.config.base_frame, frame, offset, stamp))
         self.tf_static_pub.publish(TFMessage(transforms=statics))

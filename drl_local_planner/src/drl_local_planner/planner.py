@@ -12,7 +12,7 @@ The decision of each cycle is a :class:`drl_local_planner.local_planner.LocalPla
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -29,6 +29,7 @@ __all__ = [
     "compose",
     "disc_blocked",
     "invert",
+    "nearest_free_point",
     "straight_path",
     "transform_path",
 ]
@@ -69,6 +70,8 @@ class GoalMonitor:
         self.best_distance = math.inf
         self.last_progress = start_time
         self.reason = ""
+        self.stalled = False
+        """True when the last abort was for lack of progress (patience), not the time limit."""
 
     def distance(self, robot_xy: Sequence[float]) -> float:
         return math.hypot(self.goal[0] - robot_xy[0], self.goal[1] - robot_xy[1])
@@ -88,6 +91,7 @@ class GoalMonitor:
                 f"no progress for {now - self.last_progress:.1f} s "
                 f"(patience {self.patience:g} s), {distance:.2f} m from the goal"
             )
+            self.stalled = True
             return GoalStatus.ABORTED
         if now - self.start_time > self.time_limit + _SLACK:
             self.reason = (
@@ -109,6 +113,12 @@ class GoalMonitor:
             self.reason = f"goal not reached within {self.time_limit:g} s (inputs missing)"
             return GoalStatus.ABORTED
         return GoalStatus.ACTIVE
+
+    def restart_patience(self, now: float) -> None:
+        """Patience counts afresh from ``now`` (after a recovery behaviour, as move_base)."""
+        self.last_progress = float(now)
+        self.best_distance = math.inf
+        self.stalled = False
 
     def shift_time(self, offset: float) -> None:
         """Move every stored time by ``offset`` (the clock jumped: what elapsed stays counted)."""
@@ -176,3 +186,49 @@ def disc_blocked(
     near = np.hypot(gx, gy) <= max(radius, 0.5 * res)
     window = arr[ys[0] : ys[-1] + 1, xs[0] : xs[-1] + 1]
     return bool(np.any(window[near] >= threshold))
+
+
+def nearest_free_point(
+    grid: np.ndarray,
+    resolution: float,
+    origin: Sequence[float],
+    point: Sequence[float],
+    robot_radius: float,
+    allow_unknown: bool = True,
+    max_distance: float = 1.0,
+    occupied_threshold: int = 65,
+) -> Optional[Tuple[float, float]]:
+    """The centre of the free cell (not blocked once obstacles are inflated by the robot
+    radius, as the A* planner sees them) nearest to ``point``, within ``max_distance``;
+    ``point`` itself when its cell is free; None when none is near or it is off the map.
+
+    A robot touching an obstacle starts inside the inflated region: move_base plans from it
+    anyway (its planners clear the robot's own cell); here the plan starts at this point."""
+    from drl_local_planner.global_planner import inflate_obstacles
+
+    arr = np.asarray(grid).astype(np.int16)
+    res = float(resolution)
+    mx = math.floor((float(point[0]) - float(origin[0])) / res)
+    my = math.floor((float(point[1]) - float(origin[1])) / res)
+    if not (0 <= mx < arr.shape[1] and 0 <= my < arr.shape[0]):
+        return None
+    reach = math.ceil((max_distance + robot_radius) / res) + 1
+    x0, x1 = max(0, mx - reach), min(arr.shape[1], mx + reach + 1)
+    y0, y1 = max(0, my - reach), min(arr.shape[0], my + reach + 1)
+    window = arr[y0:y1, x0:x1]
+    obstacles = window >= occupied_threshold
+    if not allow_unknown:
+        obstacles |= window < 0
+    blocked, _ = inflate_obstacles(obstacles, res, robot_radius)
+    if not blocked[my - y0, mx - x0]:
+        return (float(point[0]), float(point[1]))
+    free_y, free_x = np.nonzero(~blocked)
+    if free_x.size == 0:
+        return None
+    cx = float(origin[0]) + (free_x + x0 + 0.5) * res
+    cy = float(origin[1]) + (free_y + y0 + 0.5) * res
+    d = np.hypot(cx - float(point[0]), cy - float(point[1]))
+    best = int(np.argmin(d))
+    if d[best] > max_distance:
+        return None
+    return (float(cx[best]), float(cy[best]))

@@ -10,16 +10,23 @@ move_base goal bookkeeping of those parameters.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import List, Sequence
 
 from box2d_sim.config import ConfigError
 from drl_local_planner.checkpoint import CheckpointError
 from drl_local_planner.local_planner import PLANNERS, SafeLocalPlanner, make_local_planner
 from drl_local_planner.planner import GoalMonitor
+from drl_local_planner.recovery import BEHAVIORS, RecoveryConfig, RecoveryError
 from drl_local_planner.safety import SafetyConfig
 
-__all__ = ["PlannerNodeConfig", "build_planner", "goal_monitor", "safety_config"]
+__all__ = [
+    "PlannerNodeConfig",
+    "build_planner",
+    "goal_monitor",
+    "recovery_config",
+    "safety_config",
+]
 
 
 @dataclass
@@ -70,6 +77,14 @@ class PlannerNodeConfig:
     stop_zone: bool = True
     allow_unknown: bool = True
     """Global planning through unknown map cells."""
+    recovery_behaviors: List[str] = field(default_factory=lambda: list(BEHAVIORS))
+    """move_base's recovery sequence, run in order when patience runs out or the robot
+    oscillates: clear_costmap, rotate, back_off (empty = abort at once)."""
+    clear_costmap_service: str = "costmap/clear_costmaps"
+    """std_srvs/Empty service the clear_costmap behaviour calls (costmap_node's)."""
+    oscillation_timeout: float = 0.0
+    """Seconds without moving oscillation_distance that trigger recovery (0 = off)."""
+    oscillation_distance: float = 0.5
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -102,6 +117,12 @@ class PlannerNodeConfig:
             raise ConfigError(f"~planner_frequency must be >= 0, got {self.planner_frequency!r}")
         if self.num_threads < 1:
             raise ConfigError(f"~num_threads must be >= 1, got {self.num_threads}")
+        try:
+            recovery_config(self)
+        except RecoveryError as err:
+            text = str(err)
+            prefix = "~recovery_" if text.startswith("behaviors") else "~"
+            raise ConfigError(prefix + text) from None
 
 
 def safety_config(cfg: PlannerNodeConfig) -> SafetyConfig:
@@ -118,6 +139,15 @@ def safety_config(cfg: PlannerNodeConfig) -> SafetyConfig:
         max_acc_w=cfg.max_acc_w,
         footprint_radius=cfg.robot_radius,
         stop_zone=cfg.stop_zone,
+    )
+
+
+def recovery_config(cfg: PlannerNodeConfig) -> RecoveryConfig:
+    """The recovery behaviours of the node's parameters (RecoveryError when wrong)."""
+    return RecoveryConfig(
+        behaviors=list(cfg.recovery_behaviors),
+        oscillation_timeout=cfg.oscillation_timeout,
+        oscillation_distance=cfg.oscillation_distance,
     )
 
 

@@ -57,16 +57,23 @@ from drl_local_planner.planner import (
     compose,
     disc_blocked,
     invert,
+    nearest_free_point,
     straight_path,
     transform_path,
 )
-from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
+from drl_local_planner.planner_config import (
+    PlannerNodeConfig,
+    build_planner,
+    goal_monitor,
+    recovery_config,
+)
+from drl_local_planner.recovery import GoalRecovery
 from drl_local_planner.ros_time import (
     StaticKeepingBuffer,
     make_action_server_survive_time_jumps,
     rebase_action_server,
 )
-from drl_local_planner.safety import ClockWatchdog
+from drl_local_planner.safety import ClockWatchdog, CostmapView
 
 
 class GoalRejected(Exception):
@@ -131,6 +138,9 @@ class PlannerNode:
             rospy.set_param("~model", model_path)
             rospy.set_param("~model_trained", self.trained)
         self.period = 1.0 / cfg.controller_frequency
+        self.recovery_cfg = recovery_config(cfg)
+        # Per goal (the action thread's): the recovery sequence and the oscillation check.
+        self._recovery = GoalRecovery(self.recovery_cfg, self.period)
 
         self._lock = threading.Lock()
         self._new_costmap = threading.Condition(self._lock)
@@ -167,6 +177,9 @@ class PlannerNode:
         self.markers_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
         self.observation_pub = rospy.Publisher("~observation", Image, queue_size=1)
         self.stats_pub = rospy.Publisher("~cycle_stats", Float64MultiArray, queue_size=10)
+        self.current_goal_pub = rospy.Publisher(
+            "move_base/current_goal", PoseStamped, queue_size=1, latch=True
+        )
 
         big = 2**24
         self._costmap_sub = self._subscribe_costmap()
@@ -199,6 +212,11 @@ class PlannerNode:
         self.server = actionlib.SimpleActionServer(
             "move_base", MoveBaseAction, execute_cb=self._execute, auto_start=False
         )
+        from nav_msgs.srv import GetPlan
+        from std_srvs.srv import Empty
+
+        rospy.Service("move_base/make_plan", GetPlan, self._on_make_plan)
+        rospy.Service("move_base/clear_costmaps", Empty, self._on_clear_costmaps)
         self.server.start()
         make_action_server_survive_time_jumps(self.server.action_server)
         self._goal_client = QuietSimpleActionClient("move_base", MoveBaseAction)
@@ -384,14 +402,20 @@ class PlannerNode:
                 time.sleep(0.005)
         return transform_to_pose2d(transform), transform.header.stamp.to_sec()
 
-    def _plan(self, goal_xy: Tuple[float, float]) -> np.ndarray:
-        """A global plan in the global frame from the robot to the goal (GoalRejected)."""
+    def _plan(
+        self, goal_xy: Tuple[float, float], start_xy: Optional[Tuple[float, float]] = None
+    ) -> np.ndarray:
+        """A global plan in the global frame from the robot (or `start_xy`) to the goal
+        (GoalRejected)."""
         cfg = self.cfg
-        try:
-            # At start-up tf may still be filling: give it a moment before rejecting.
-            (rx, ry, _), _ = self._lookup(cfg.global_frame, cfg.robot_base_frame, timeout=2.0)
-        except tf2_ros.TransformException as err:
-            raise GoalRejected(f"no robot pose in {cfg.global_frame}: {err}") from None
+        if start_xy is not None:
+            rx, ry = start_xy
+        else:
+            try:
+                # At start-up tf may still be filling: give it a moment before rejecting.
+                (rx, ry, _), _ = self._lookup(cfg.global_frame, cfg.robot_base_frame, timeout=2.0)
+            except tf2_ros.TransformException as err:
+                raise GoalRejected(f"no robot pose in {cfg.global_frame}: {err}") from None
         with self._lock:
             static_map, external, grid = self._static_map, self._external_plan, self._grid
         if cfg.use_external_plan:
@@ -410,18 +434,34 @@ class PlannerNode:
             return straight_path((rx, ry), goal_xy)
         if static_map.frame_id and static_map.frame_id != cfg.global_frame:
             raise GoalRejected(f"static map is in {static_map.frame_id}, not {cfg.global_frame}")
+        start = (rx, ry)
+        free = nearest_free_point(
+            static_map.data,
+            static_map.resolution,
+            static_map.origin,
+            start,
+            cfg.robot_radius,
+            allow_unknown=cfg.allow_unknown,
+        )
+        if free is not None and free != start:
+            # Touching an obstacle (inside the inflated region): plan from the nearest free
+            # cell, as move_base does; the stop zone lets the robot move away to it.
+            self._warn("start", f"start ({rx:.2f}, {ry:.2f}) is in contact: planning from {free}")
         try:
-            return plan_path(
+            path = plan_path(
                 static_map.data,
                 static_map.resolution,
                 static_map.origin,
-                (rx, ry),
+                free if free is not None else start,
                 goal_xy,
                 cfg.robot_radius,
                 allow_unknown=cfg.allow_unknown,
             )
         except PlanningError as err:
             raise GoalRejected(str(err)) from None
+        if free is not None and free != start:
+            path = np.vstack([np.asarray([start], dtype=np.float64), path])
+        return path
 
     def _check_goal_free(self, goal_xy, static_map, grid) -> None:
         """GoalRejected when the goal lies in an obstacle of the static map (inflated by the
@@ -457,29 +497,91 @@ class PlannerNode:
                 )
 
     def _goal_in_global_frame(self, pose: PoseStamped) -> Tuple[float, float]:
+        x, y, _ = self._pose_in_global_frame(pose)
+        return (x, y)
+
+    def _pose_in_global_frame(self, pose: PoseStamped) -> Tuple[float, float, float]:
+        """(x, y, yaw) of a checked goal pose in the global frame (GoalRejected)."""
         check_goal_pose(pose)
         x, y = pose.pose.position.x, pose.pose.position.y
+        q = pose.pose.orientation
+        heading = 2.0 * math.atan2(q.z, q.w)
         if pose.header.frame_id.lstrip("/") == self.cfg.global_frame:
-            return (x, y)
+            return (x, y, heading)
         try:
             (tx, ty, yaw), _ = self._lookup(self.cfg.global_frame, pose.header.frame_id.lstrip("/"))
         except tf2_ros.TransformException as err:
             raise GoalRejected(f"goal frame {pose.header.frame_id!r} is unknown: {err}") from None
         c, s = math.cos(yaw), math.sin(yaw)
-        return (tx + c * x - s * y, ty + s * x + c * y)
+        return (tx + c * x - s * y, ty + s * x + c * y, heading + yaw)
+
+    # --- move_base's services and topics ----------------------------------------------------
+
+    def _path_msg(self, path: np.ndarray) -> Path:
+        msg = Path()
+        msg.header.frame_id = self.cfg.global_frame
+        msg.header.stamp = rospy.Time.now()
+        for x, y in path:
+            pose = PoseStamped()
+            pose.header = msg.header
+            pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        return msg
+
+    def _on_make_plan(self, req):
+        """move_base's make_plan (nav_msgs/GetPlan): a plan without driving it; an empty plan
+        when there is none (the reason is logged). An empty start frame means the robot."""
+        from nav_msgs.srv import GetPlanResponse
+
+        try:
+            goal = self._goal_in_global_frame(req.goal)
+            start = None
+            if req.start.header.frame_id:
+                start = self._goal_in_global_frame(req.start)
+            return GetPlanResponse(plan=self._path_msg(self._plan(goal, start)))
+        except GoalRejected as err:
+            rospy.logwarn("make_plan: no plan: %s", err)
+            empty = Path()
+            empty.header.frame_id, empty.header.stamp = self.cfg.global_frame, rospy.Time.now()
+            return GetPlanResponse(plan=empty)
+
+    def _on_clear_costmaps(self, _req):
+        """move_base's clear_costmaps: the local costmap forgets its obstacles (its own
+        service) and this node waits for the cleared grid."""
+        from std_srvs.srv import Empty, EmptyResponse
+
+        name = self.cfg.clear_costmap_service
+        try:
+            rospy.ServiceProxy(name, Empty)()
+        except (rospy.ServiceException, rospy.ROSException) as err:
+            raise rospy.ServiceException(f"clearing the costmap through {name}: {err}") from None
+        with self._lock:
+            self._await_full_grid = True  # the cleared grid comes whole with the next scan
+        return EmptyResponse()
+
+    def _publish_current_goal(self, goal_pose: Tuple[float, float, float]) -> None:
+        msg = PoseStamped()
+        msg.header.frame_id, msg.header.stamp = self.cfg.global_frame, rospy.Time.now()
+        msg.pose.position.x, msg.pose.position.y = goal_pose[0], goal_pose[1]
+        msg.pose.orientation.z = math.sin(goal_pose[2] / 2.0)
+        msg.pose.orientation.w = math.cos(goal_pose[2] / 2.0)
+        self.current_goal_pub.publish(msg)
 
     # --- the goal loop ---------------------------------------------------------------------
 
     def _execute(self, goal: MoveBaseGoal) -> None:
         result = MoveBaseResult()
         try:
-            goal_xy = self._goal_in_global_frame(goal.target_pose)
+            goal_pose = self._pose_in_global_frame(goal.target_pose)
+            goal_xy = goal_pose[:2]
             path = self._plan(goal_xy)
         except GoalRejected as err:
             self._publish_zero()
             rospy.logwarn("goal rejected: %s", err)
             self.server.set_aborted(result, f"goal rejected: {err}")
             return
+        self._publish_current_goal(goal_pose)
         self._published_plan = None  # a new goal always gets its plan published
         self._publish_path(path)
         self.core.reset(goal_xy, path)
@@ -488,6 +590,7 @@ class PlannerNode:
         replan = ReplanSchedule(self.cfg.planner_frequency, now)
         with self._lock:
             self._time_shift = 0.0
+        self._recovery = GoalRecovery(self.recovery_cfg, self.period)
         rospy.loginfo("new goal (%.2f, %.2f) in %s", goal_xy[0], goal_xy[1], self.cfg.global_frame)
         while not rospy.is_shutdown():
             if self.server.is_preempt_requested():
@@ -602,6 +705,9 @@ class PlannerNode:
             self._publish_zero()
             return monitor.check_time(now), None
         status = monitor.update(now, robot_global[:2])
+        status = self._recovery.gate(status, monitor, now, robot_global[:2])
+        if self._recovery.started:
+            rospy.logwarn("recovery: %s (%s)", self._recovery.started, self._recovery.why)
         if status != GoalStatus.ACTIVE:
             return status, robot_global
         stamps = {"costmap": grid.stamp, "odom": odom.header.stamp.to_sec()}
@@ -619,6 +725,9 @@ class PlannerNode:
         if self.core.needs_scan:
             scan, scan_stamp = self._scan_in(scan_msg, grid.frame_id)
             stamps["scan"] = scan_stamp
+        if self._recovery.active:
+            self._recovery_cycle(grid, robot_local, monitor, now, stamps, t0)
+            return status, robot_global
         twist = odom.twist.twist
         decision = self.core.decide(
             PlannerInputs(
@@ -636,6 +745,7 @@ class PlannerNode:
         command = Twist()
         command.linear.x, command.angular.z = decision.command
         self.cmd_pub.publish(command)
+        self._recovery.note_command(decision.command)
         # The command is out: everything below (logs, statistics, visualisation) comes after
         # it and is not part of the measured compute time.
         compute_ms = 1e3 * (time.perf_counter() - t0)
@@ -644,6 +754,37 @@ class PlannerNode:
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
         self._publish_debug(decision, grid.frame_id, robot_local)
         return status, robot_global
+
+    # --- recovery ------------------------------------------------------------------------------
+
+    def _recovery_cycle(self, grid, robot_local, monitor, now, stamps, t0) -> None:
+        view = CostmapView(grid.data, grid.resolution, tuple(grid.origin), tuple(robot_local))
+        step, reasons = self._recovery.cycle(self.core.safety, view, now, stamps, monitor)
+        command = Twist()
+        command.linear.x, command.angular.z = step.command
+        self.cmd_pub.publish(command)
+        if reasons:
+            self._warn("safety", "recovery paused, command zeroed: " + "; ".join(reasons))
+        if step.clear_costmap:
+            self._clear_costmap()
+        if step.done:
+            rospy.loginfo("recovery done: %s", step.note)
+        compute_ms = 1e3 * (time.perf_counter() - t0)
+        self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
+
+    def _clear_costmap(self) -> None:
+        """Ask the local costmap to forget its obstacles (off the control thread)."""
+        name = self.cfg.clear_costmap_service
+
+        def call() -> None:
+            from std_srvs.srv import Empty
+
+            try:
+                rospy.ServiceProxy(name, Empty)()
+            except (rospy.ServiceException, rospy.ROSException) as err:
+                self._warn("clear", f"clearing the costmap through {name} failed: {err}")
+
+        threading.Thread(target=call, daemon=True).start()
 
     def _scan_in(self, msg: Optional[LaserScan], frame: str):
         """(ScanView in `frame`, its stamp) or (None, None): a missing, malformed or
