@@ -200,7 +200,9 @@ def test_a_tiny_run_on_the_real_env_learns_to_reach_stage_one_goals(tmp_path):
     result = train(cfg, network_factory=PooledDuelingQ, progress=False)
     trained = greedy_success(result.agent)
     print(f"greedy success on {2 * len(EVAL_SEEDS)} tasks: {untrained:.3f} -> {trained:.3f}")
-    # measured: 0.025 -> 0.700 with seed 0; seeds 1 and 2 gave 0.075 -> 0.475, 0.025 -> 0.575,
-    # so 0.4 leaves room for another machine's float rounding (which acts like another seed)
+    # measured: 0.025 -> 0.700 with seed 0; seeds 1-4 of the same run gave 0.475, 0.575, 0.700
+    # and 0.775 (untrained 0.000-0.075), so 0.4 leaves room for another machine's float
+    # rounding, which acts like another seed. The spread is wide: epsilon over 8k steps
+    # instead of 12k gave 0.275-0.85 over three seeds.
     assert untrained <= 0.1
     assert trained >= 0.4
