@@ -447,3 +447,16 @@ def test_run_record_lists_every_call_and_exports_say_what_made_them(tmp_path):
     model, obs_cfg, actions, _ = load_checkpoint(shipped, backend="torch")
     save_checkpoint(legacy, model, obs_cfg, actions, {"step": 1, "command": "typed by hand"})
     assert ship([str(legacy), str(tmp_path / "x.pt")]) == 2
+
+
+@pytest.mark.parametrize(
+    "config, where",
+    [
+        ({"eval_sets": ["static", "posts"]}, r"eval_sets \(posts\)"),
+        ({"env": {"sim": {"family": "office"}}}, r"env\.sim"),
+        ({"curriculum": {"stages": [{"num_static_obstacles": 2, "family": "posts"}]}}, "stages"),
+    ],
+)
+def test_held_out_families_are_refused_for_training_and_validation(config, where):
+    with pytest.raises(TrainConfigError, match=where + ".*held out of training"):
+        TrainConfig.from_dict(config)

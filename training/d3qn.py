@@ -180,6 +180,20 @@ def default_network() -> nn.Module:
 # --------------------------------------------------------------------------- agent
 
 
+def batch_tensors(batch: Batch) -> Dict[str, torch.Tensor]:
+    """A replay minibatch as torch tensors (float maps/vectors, int64 actions, bool flags)."""
+    return {
+        "maps": torch.as_tensor(batch.maps),
+        "vector": torch.as_tensor(batch.vector),
+        "next_maps": torch.as_tensor(batch.next_maps),
+        "next_vector": torch.as_tensor(batch.next_vector),
+        "actions": torch.as_tensor(batch.actions, dtype=torch.int64),
+        "rewards": torch.as_tensor(batch.rewards, dtype=torch.float32),
+        "terminated": torch.as_tensor(batch.terminated, dtype=torch.bool),
+        "weights": torch.as_tensor(batch.weights, dtype=torch.float32),
+    }
+
+
 class D3QNAgent:
     """Online and target nets, Adam, and the PER-weighted Huber update.
 
@@ -225,14 +239,10 @@ class D3QNAgent:
     def update(self, batch: Batch) -> Dict[str, Any]:
         """One gradient step; returns loss, mean_q, td_abs_mean and td_errors (B,) for PER."""
         cfg = self.cfg
-        maps = torch.as_tensor(batch.maps)
-        vector = torch.as_tensor(batch.vector)
-        next_maps = torch.as_tensor(batch.next_maps)
-        next_vector = torch.as_tensor(batch.next_vector)
-        actions = torch.as_tensor(batch.actions, dtype=torch.int64)
-        rewards = torch.as_tensor(batch.rewards, dtype=torch.float32)
-        terminated = torch.as_tensor(batch.terminated, dtype=torch.bool)
-        weights = torch.as_tensor(batch.weights, dtype=torch.float32)
+        t = batch_tensors(batch)
+        maps, vector, actions, weights = t["maps"], t["vector"], t["actions"], t["weights"]
+        next_maps, next_vector = t["next_maps"], t["next_vector"]
+        rewards, terminated = t["rewards"], t["terminated"]
 
         with torch.no_grad():
             next_q_target = self.target(next_maps, next_vector)

@@ -40,12 +40,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from training.evaluate import HELD_OUT_FAMILIES
 from training.replay import PrioritizedReplay
 
 __all__ = ["DemoConfig", "collect", "large_margin_loss", "main", "train"]
-
-#: Families a training run may never see (training/evaluate.py's docstring).
-HELD_OUT_FAMILIES = ("posts", "office")
 
 LAST_STAGE = {
     "num_static_obstacles": 12,
@@ -152,15 +150,12 @@ class DemoConfig:
 
 
 def _update(online, target, optimizer, batch, cfg: DemoConfig) -> Dict[str, float]:
-    from training.d3qn import double_dqn_target
+    from training.d3qn import batch_tensors, double_dqn_target
 
-    maps = torch.as_tensor(batch.maps)
-    vector = torch.as_tensor(batch.vector)
-    next_maps = torch.as_tensor(batch.next_maps)
-    next_vector = torch.as_tensor(batch.next_vector)
-    actions = torch.as_tensor(batch.actions, dtype=torch.int64)
-    rewards = torch.as_tensor(batch.rewards, dtype=torch.float32)
-    terminated = torch.as_tensor(batch.terminated, dtype=torch.bool)
+    t = batch_tensors(batch)
+    maps, vector, actions = t["maps"], t["vector"], t["actions"]
+    next_maps, next_vector = t["next_maps"], t["next_vector"]
+    rewards, terminated = t["rewards"], t["terminated"]
     if cfg.bf16:
         maps = maps.contiguous(memory_format=torch.channels_last)
         next_maps = next_maps.contiguous(memory_format=torch.channels_last)

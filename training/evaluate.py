@@ -67,6 +67,8 @@ TRANSPORTS = ("inprocess", "ros")
 OUTCOMES = ("arrived", "collision", "timeout", "aborted")
 TEST_SEED = 1_000_000
 """First test seed: never used for training, validation or selection (see the docstring)."""
+HELD_OUT_FAMILIES = ("posts", "office")
+"""World families never used for training, validation or selection (see the docstring)."""
 REFERENCE_SPEED = 2.0
 """m/s in the time-normalised score's OT = ref_length / REFERENCE_SPEED (BARN's constant)."""
 

@@ -24,7 +24,7 @@ Run folder (``run_dir``)::
 
 Run record (``record.yaml``, written by the trainer only, atomically): ``invocations`` holds
 one entry per call of :func:`train` on the folder, appended on ``--resume``: ``command`` (the
-command line; ``python -m training`` passes its own), ``cwd``, ``git_commit`` and
+command line; ``python -m training`` passes its own), ``git_commit`` and
 ``git_dirty`` (uncommitted changes to tracked or untracked, not ignored, files),
 ``versions`` (python, numpy, torch), ``started``/``ended`` (UTC, ISO 8601), ``outcome``
 (``running``, ``finished``, ``interrupted``, or ``failed: <error>``), ``start_step`` (0, or
@@ -205,6 +205,7 @@ class TrainConfig:
             raise TrainConfigError(
                 f"eval_sets: unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}"
             )
+        _refuse_held_out_families(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
@@ -773,7 +774,6 @@ def _describe_call(command: str, cfg: TrainConfig) -> Dict[str, Any]:
     return {
         "command": command,
         "started": _utc_now(),
-        "cwd": os.getcwd(),
         "git_commit": commit,
         "git_dirty": dirty,
         "versions": {
@@ -873,6 +873,24 @@ def _cut_csv(path: str, step: int) -> None:
     out = io.StringIO()
     csv.writer(out).writerows(kept)
     atomic_write_text(path, out.getvalue())
+
+
+def _refuse_held_out_families(cfg: TrainConfig) -> None:
+    """The held-out world families (training.evaluate.HELD_OUT_FAMILIES) are test families:
+    no curriculum stage, env block or validation set of a training run may use them."""
+    from training.evaluate import HELD_OUT_FAMILIES, TEST_SETS
+
+    used = {
+        "env.sim": (cfg.env.get("sim") or {}).get("family"),
+        **{f"curriculum.stages[{i}]": s.get("family") for i, s in enumerate(cfg.curriculum.stages)},
+        **{f"eval_sets ({name})": TEST_SETS[name].get("family") for name in cfg.eval_sets},
+    }
+    for where, family in used.items():
+        if family in HELD_OUT_FAMILIES:
+            raise TrainConfigError(
+                f"{where}: family {family!r} is held out of training and validation "
+                f"(held out: {', '.join(HELD_OUT_FAMILIES)}); it is for testing only"
+            )
 
 
 def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
