@@ -343,3 +343,28 @@ def test_disc_blocked_reads_cells_within_the_radius():
     assert not disc_blocked(grid, 0.1, (0.0, 0.0), (1.4, 1.05), 0.3, 99)
     assert not disc_blocked(grid, 0.1, (0.0, 0.0), (1.05, 1.05), 0.0, 101)
     assert not disc_blocked(grid, 0.1, (0.0, 0.0), (-5.0, 1.0), 0.3, 99)  # off the grid
+
+
+def test_goal_monitor_yaw_tolerance_latches_the_position_then_waits_for_the_heading():
+    monitor = GoalMonitor(
+        (1.0, 0.0), 0.0, 0.2, 15.0, 100.0, goal_yaw=math.pi / 2, yaw_tolerance=0.1
+    )
+    assert monitor.update(1.0, (0.5, 0.0), 0.0) == GoalStatus.ACTIVE and not monitor.xy_reached
+    assert monitor.update(2.0, (0.9, 0.0), 0.0) == GoalStatus.ACTIVE and monitor.xy_reached
+    assert monitor.yaw_error == pytest.approx(math.pi / 2)
+    # Latched: a drift out of the xy tolerance while turning does not undo it.
+    assert monitor.update(3.0, (0.75, 0.0), 1.0) == GoalStatus.ACTIVE
+    assert monitor.update(4.0, (0.75, 0.0), math.pi / 2 - 0.05) == GoalStatus.SUCCEEDED
+    assert "heading 0.050 rad off" in monitor.reason
+    # The default (pi) ignores the heading, as before.
+    plain = GoalMonitor((1.0, 0.0), 0.0, 0.2, 15.0, 100.0, goal_yaw=math.pi / 2)
+    assert plain.update(1.0, (0.9, 0.0), 0.0) == GoalStatus.SUCCEEDED
+
+
+def test_turn_to_yaw_is_proportional_bounded_and_never_stalls():
+    from drl_local_planner.planner import turn_to_yaw
+
+    assert turn_to_yaw(0.2, 0.9) == pytest.approx(0.4)
+    assert turn_to_yaw(-2.0, 0.9) == pytest.approx(-0.9)
+    assert turn_to_yaw(0.01, 0.9) == pytest.approx(0.2)
+    assert turn_to_yaw(0.0, 0.9) == 0.0

@@ -224,18 +224,10 @@ def start_planner(ros_nodes, rospy_client, *params: str, sim_clock=False, **robo
     )
     client = QuietClient(f"{ns}/move_base", MoveBaseAction)
     deadline = time.monotonic() + 60
-    # wait_for_server waits in this process' clock (wall): the server is up when its status
-    # comes and the client's links are made.
-    ac = client.action_client
-    while not (
-        ac.last_status_msg is not None
-        and ac.pub_goal.get_num_connections() > 0
-        and ac.result_sub.get_num_connections() > 0
-    ):
+    while not client.wait_for_server(rospy_client.Duration(0.5)):
         if not process.alive() or time.monotonic() > deadline:
             robot.close()
             raise AssertionError(f"planner_node did not come up:\n{process.log()}")
-        time.sleep(0.1)
     if sim_clock:
         rospy_client.set_param("/use_sim_time", False)
     return robot, client, process
@@ -987,4 +979,23 @@ def test_move_base_services_make_plan_clear_costmaps_and_current_goal(ros_nodes,
     finally:
         sub.unregister()
         costmap_clear.shutdown()
+        robot.close()
+
+
+def test_yaw_goal_tolerance_turns_in_place_before_success(ros_nodes, rospy_client):
+    """move_base parity: ~yaw_goal_tolerance; within the xy tolerance the node turns to the
+    goal's heading (v = 0) and succeeds once it is within the yaw tolerance."""
+    robot, client, process = start_planner(ros_nodes, rospy_client, "_yaw_goal_tolerance:=0.1")
+    try:
+        q = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))  # facing +y
+        client.send_goal(_goal(1.05, 1.0, q=q))
+        _wait_for(lambda: any(c.angular.z > 0.1 for c in robot.cmds), 20.0, "a turn", process)
+        assert client.get_state() == 1  # still ACTIVE: the heading is 90 degrees off
+        turning = [c for c in robot.cmds if c.angular.z > 0.1]
+        assert all(c.linear.x == 0.0 for c in turning)
+        robot.pose[2] = math.pi / 2 - 0.05
+        assert client.wait_for_result(rospy_client.Duration(10.0))
+        assert client.get_state() == 3, client.get_goal_status_text()  # SUCCEEDED
+        assert "heading" in client.get_goal_status_text()
+    finally:
         robot.close()

@@ -368,14 +368,21 @@ def test_parameter_errors_name_the_key_as_the_user_typed_it(ros_nodes, param, ex
 @pytest.mark.parametrize(
     "param", ["_num_static_obstacles:=3", "_arena_size:=4.0", "_num_moving_obstacles:=0"]
 )
-def test_generator_parameters_with_a_world_file_are_refused(ros_nodes, tmp_path, param):
-    """Finding 7: they used to be ignored without a word."""
+def test_generator_parameters_with_a_world_file_are_named_in_a_warning(
+    ros_nodes, rospy_client, tmp_path, param
+):
+    """Finding 7: they used to be ignored without a word. A warning, not a stop: the ROS
+    bridge env keeps one parameter set for both kinds of world."""
     world = _write_world(tmp_path, WALL_WORLD)
-    process = ros_nodes.rosrun("box2d_sim", "sim_node", f"_world_file:={world}", param)
-    _wait_for(lambda: not process.alive(), 30.0, "sim_node to exit")
-    assert process.popen.returncode != 0
-    name = param[1:].split(":=")[0]
-    assert f"~{name}: only read by the scenario generator" in process.log(), process.log()
+    client = _start(ros_nodes, rospy_client, f"_world_file:={world}", param)
+    try:
+        name = param[1:].split(":=")[0]
+        log = client.process.log()
+        assert f"~{name}: only read by the scenario generator" in log, log
+        assert "ignored with the world file" in log
+        assert client.step().success  # and the node serves as usual
+    finally:
+        client.close()
 
 
 @pytest.mark.parametrize(

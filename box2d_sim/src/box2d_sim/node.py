@@ -99,18 +99,22 @@ GENERATOR_ONLY = (
 )
 
 
-def check_generator_params(params: Dict[str, Any], sim_config: SimulationConfig) -> None:
-    """ConfigError when a generator-only parameter is given for a world file (it would be
-    silently ignored: the file sets its own obstacles, physics and robots)."""
+def generator_params_warning(params: Dict[str, Any], sim_config: SimulationConfig) -> str:
+    """The warning for generator-only parameters given with a world file (they have no
+    effect: the file sets its own obstacles, physics and robots), or "" when there are none.
+
+    A warning, not an error: a caller that keeps one parameter set for both kinds of world
+    (the ROS bridge env does) must still start; it just must not be silent."""
     if sim_config.generate:
-        return
+        return ""
     given = [key for key in GENERATOR_ONLY if key in params]
-    if given:
-        raise ConfigError(
-            f"~{given[0]}: only read by the scenario generator (~generate:=true); the world "
-            f"file {sim_config.world_file or 'default'} sets its own "
-            f"(given: {', '.join('~' + key for key in given)})"
-        )
+    if not given:
+        return ""
+    return (
+        f"{', '.join('~' + key for key in given)}: only read by the scenario generator "
+        f"(~generate:=true); ignored with the world file {sim_config.world_file or 'default'}, "
+        "which sets its own"
+    )
 
 
 def with_file_start(sim_config: SimulationConfig) -> SimulationConfig:
@@ -354,7 +358,6 @@ def read_config() -> Tuple[SimNodeConfig, SimulationConfig]:
         raise ConfigError("private parameters of sim_node must form a dictionary")
     node_config = load_dataclass(SimNodeConfig, split_params(params), where="~")
     sim_config = load_dataclass(SimulationConfig, node_config.simulation, where="~")
-    check_generator_params(node_config.simulation, sim_config)
     return node_config, sim_config
 
 
@@ -362,6 +365,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     rospy.init_node("sim", argv=argv if argv is not None else sys.argv)
     try:
         node_config, sim_config = read_config()
+        ignored = generator_params_warning(node_config.simulation, sim_config)
+        if ignored:
+            rospy.logwarn("sim_node: %s", ignored)
         file_start = sim_config.start_pose is None and not sim_config.generate
         try:
             node = SimNode(node_config, with_file_start(sim_config))

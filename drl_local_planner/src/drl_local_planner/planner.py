@@ -32,6 +32,7 @@ __all__ = [
     "nearest_free_point",
     "straight_path",
     "transform_path",
+    "turn_to_yaw",
 ]
 
 
@@ -60,8 +61,15 @@ class GoalMonitor:
         patience: float,
         time_limit: float,
         progress_distance: float = 0.1,
+        goal_yaw: Optional[float] = None,
+        yaw_tolerance: float = math.pi,
     ) -> None:
         self.goal = (float(goal_xy[0]), float(goal_xy[1]))
+        self.goal_yaw = None if goal_yaw is None else float(goal_yaw)
+        self.yaw_tolerance = float(yaw_tolerance)
+        self.xy_reached = False
+        """Latched once within xy_tolerance (the robot then turns to the goal's yaw)."""
+        self.yaw_error = 0.0
         self.xy_tolerance = xy_tolerance
         self.patience = patience
         self.time_limit = time_limit
@@ -76,11 +84,30 @@ class GoalMonitor:
     def distance(self, robot_xy: Sequence[float]) -> float:
         return math.hypot(self.goal[0] - robot_xy[0], self.goal[1] - robot_xy[1])
 
-    def update(self, now: float, robot_xy: Sequence[float]) -> str:
+    def update(
+        self, now: float, robot_xy: Sequence[float], robot_yaw: Optional[float] = None
+    ) -> str:
+        """The goal's status at ``now``. With a goal yaw and ``yaw_tolerance`` < pi, reaching
+        the position latches :attr:`xy_reached` and success waits for the heading (move_base's
+        ``yaw_goal_tolerance``, DWA's latched xy tolerance); :attr:`yaw_error` is what is left
+        to turn."""
         distance = self.distance(robot_xy)
         if distance <= self.xy_tolerance:
-            self.reason = f"goal reached: {distance:.3f} m from the goal"
-            return GoalStatus.SUCCEEDED
+            self.xy_reached = True
+        if self.xy_reached:
+            if self.goal_yaw is None or robot_yaw is None or self.yaw_tolerance >= math.pi:
+                self.reason = f"goal reached: {distance:.3f} m from the goal"
+                return GoalStatus.SUCCEEDED
+            error = math.atan2(
+                math.sin(self.goal_yaw - robot_yaw), math.cos(self.goal_yaw - robot_yaw)
+            )
+            self.yaw_error = error
+            if abs(error) <= self.yaw_tolerance:
+                self.reason = (
+                    f"goal reached: {distance:.3f} m from the goal, "
+                    f"heading {abs(error):.3f} rad off"
+                )
+                return GoalStatus.SUCCEEDED
         if distance < self.best_distance - self.progress_distance or self.best_distance == math.inf:
             self.best_distance = distance
             self.last_progress = now
@@ -232,3 +259,11 @@ def nearest_free_point(
     if d[best] > max_distance:
         return None
     return (float(cx[best]), float(cy[best]))
+
+
+def turn_to_yaw(error: float, max_w: float, gain: float = 2.0, min_w: float = 0.2) -> float:
+    """The in-place turn rate [rad/s] towards a heading ``error`` [rad] away: proportional,
+    at least ``min_w`` (a base's static friction), at most ``max_w``."""
+    w = gain * float(error)
+    w = math.copysign(max(abs(w), min(min_w, max_w)), w) if w else 0.0
+    return max(-max_w, min(max_w, w))

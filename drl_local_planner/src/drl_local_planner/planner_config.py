@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import List, Sequence
+from typing import List, Optional, Sequence
 
 from box2d_sim.config import ConfigError
 from drl_local_planner.checkpoint import CheckpointError
@@ -59,6 +59,9 @@ class PlannerNodeConfig:
     planner_frequency: float = 0.5
     """Replans per second on the static map (0 = plan once per goal)."""
     xy_goal_tolerance: float = 0.2
+    yaw_goal_tolerance: float = math.pi
+    """rad; below pi the robot turns in place to the goal's heading once within
+    xy_goal_tolerance (move_base's DWA uses 0.05); pi = the heading does not count."""
     controller_patience: float = 15.0
     """Seconds without getting 0.1 m closer to the goal before the goal is aborted."""
     goal_timeout: float = 300.0
@@ -97,6 +100,7 @@ class PlannerNodeConfig:
         for name in (
             "controller_frequency",
             "xy_goal_tolerance",
+            "yaw_goal_tolerance",
             "controller_patience",
             "goal_timeout",
             "costmap_timeout",
@@ -180,8 +184,19 @@ def build_planner(cfg: PlannerNodeConfig) -> SafeLocalPlanner:
         raise ConfigError(f"~planner {cfg.planner}: {err}") from None
 
 
-def goal_monitor(cfg: PlannerNodeConfig, goal_xy: Sequence[float], now: float) -> GoalMonitor:
-    """The node's goal bookkeeping for one goal: tolerance, patience, time limit."""
+def goal_monitor(
+    cfg: PlannerNodeConfig,
+    goal_xy: Sequence[float],
+    now: float,
+    goal_yaw: Optional[float] = None,
+) -> GoalMonitor:
+    """The node's goal bookkeeping for one goal: tolerances, patience, time limit."""
     return GoalMonitor(
-        goal_xy, now, cfg.xy_goal_tolerance, cfg.controller_patience, cfg.goal_timeout
+        goal_xy,
+        now,
+        cfg.xy_goal_tolerance,
+        cfg.controller_patience,
+        cfg.goal_timeout,
+        goal_yaw=goal_yaw,
+        yaw_tolerance=cfg.yaw_goal_tolerance,
     )

@@ -60,6 +60,7 @@ from drl_local_planner.planner import (
     nearest_free_point,
     straight_path,
     transform_path,
+    turn_to_yaw,
 )
 from drl_local_planner.planner_config import (
     PlannerNodeConfig,
@@ -586,7 +587,7 @@ class PlannerNode:
         self._publish_path(path)
         self.core.reset(goal_xy, path)
         now = rospy.get_time()
-        monitor = goal_monitor(self.cfg, goal_xy, now)
+        monitor = goal_monitor(self.cfg, goal_xy, now, goal_yaw=goal_pose[2])
         replan = ReplanSchedule(self.cfg.planner_frequency, now)
         with self._lock:
             self._time_shift = 0.0
@@ -704,7 +705,7 @@ class PlannerNode:
             self.core.stop(["tf"])
             self._publish_zero()
             return monitor.check_time(now), None
-        status = monitor.update(now, robot_global[:2])
+        status = monitor.update(now, robot_global[:2], robot_global[2])
         status = self._recovery.gate(status, monitor, now, robot_global[:2])
         if self._recovery.started:
             rospy.logwarn("recovery: %s (%s)", self._recovery.started, self._recovery.why)
@@ -727,6 +728,9 @@ class PlannerNode:
             stamps["scan"] = scan_stamp
         if self._recovery.active:
             self._recovery_cycle(grid, robot_local, monitor, now, stamps, t0)
+            return status, robot_global
+        if monitor.xy_reached:
+            self._turn_to_goal_yaw(grid, robot_local, monitor, now, stamps)
             return status, robot_global
         twist = odom.twist.twist
         decision = self.core.decide(
@@ -771,6 +775,23 @@ class PlannerNode:
             rospy.loginfo("recovery done: %s", step.note)
         compute_ms = 1e3 * (time.perf_counter() - t0)
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
+
+    def _turn_to_goal_yaw(self, grid, robot_local, monitor, now, stamps) -> None:
+        """At the goal's position: turn in place to its heading (~yaw_goal_tolerance),
+        through the staleness guard and the stop zone."""
+        safety = self.core.safety
+        safety.reset()
+        command = (0.0, turn_to_yaw(monitor.yaw_error, self.cfg.max_w))
+        reason = safety.staleness.check(now, stamps)
+        if reason is None and self.cfg.stop_zone:
+            view = CostmapView(grid.data, grid.resolution, tuple(grid.origin), tuple(robot_local))
+            reason = safety.stop_zone.check(view, command)
+        if reason:
+            self._warn("safety", f"turn to the goal's heading zeroed: {reason}")
+            command = (0.0, 0.0)
+        twist = Twist()
+        twist.linear.x, twist.angular.z = command
+        self.cmd_pub.publish(twist)
 
     def _clear_costmap(self) -> None:
         """Ask the local costmap to forget its obstacles (off the control thread)."""
