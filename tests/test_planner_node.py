@@ -707,9 +707,11 @@ def test_a_vanished_publisher_gives_zero_twist_within_one_period(ros_nodes, rosp
         gone_at = time.monotonic()
         time.sleep(1.0)
         # One period (0.2 s) plus generous scheduling slack, well under the 0.5 s timeout
-        # that alone stopped the robot before.
-        late = _cmds_after(robot, gone_at + 0.35)
+        # that alone stopped the robot before (measured: the first zero 0.17-0.20 s after).
+        late = _cmds_after(robot, gone_at + 0.1)  # a cycle under way at the fault may end
         assert late and all(_zero(c) for c in late)
+        first = min(t for t in robot.cmd_times if t > gone_at + 0.1)
+        assert first < gone_at + 0.4, first - gone_at
         assert "no publisher connected" in process.log() or "no /clock publisher" in process.log()
         client.cancel_all_goals()
     finally:

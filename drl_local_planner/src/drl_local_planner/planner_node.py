@@ -664,12 +664,15 @@ class PlannerNode:
             time.sleep(0.002)
         if not self.cfg.cycle_on_costmap:
             return
+        deadline = time.monotonic() + self.period
         with self._lock:
-            current = self._grid.stamp if self._grid is not None else None
-            if current == stamp:
-                # Wall-clock wait, bounded: a costmap that never comes still gives a cycle
-                # (which then sees the stale input and sends zero).
-                self._new_costmap.wait(timeout=self.period)
+            # Wall-clock wait, bounded: a costmap that never comes still gives a cycle (which
+            # then sees the stale input and sends zero); a publisher that vanishes, at once.
+            while (self._grid.stamp if self._grid is not None else None) == stamp:
+                left = deadline - time.monotonic()
+                if left <= 0.0 or self._input_fault():
+                    break
+                self._new_costmap.wait(timeout=min(left, 0.02))
 
     def _cycle(self, path_global: np.ndarray, monitor: GoalMonitor, now: float):
         """One control cycle; publishes cmd_vel. Returns (goal status, robot (x, y, yaw) in the
