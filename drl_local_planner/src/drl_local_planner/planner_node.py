@@ -103,6 +103,14 @@ def transform_to_pose2d(transform) -> Tuple[float, float, float]:
     return pose2d_from_transform(transform.transform)
 
 
+def _links(subscriber) -> int:
+    """Publishers a subscriber is connected to; -1 (unknown) for one being replaced."""
+    try:
+        return int(subscriber.get_num_connections())
+    except Exception:  # unregistered while we looked (a resubscription under way)
+        return -1
+
+
 class QuietSimpleActionClient(actionlib.SimpleActionClient):
     """A SimpleActionClient that ignores the late status of goals it no longer tracks.
 
@@ -361,16 +369,16 @@ class PlannerNode:
         clock stopped (wall time), or the publisher of an input is gone (a crashed node: its
         last message would stay 'fresh' for a whole timeout)."""
         if self._sim_time:
-            if self._clock_sub.get_num_connections() == 0:
+            if _links(self._clock_sub) == 0:
                 return "no /clock publisher connected (simulator gone?)"
             reason = self._clock.stalled(time.monotonic())
             if reason:
                 return reason
-        if self._costmap_sub.get_num_connections() == 0 and not self._resubscribing:
+        if not self._resubscribing and _links(self._costmap_sub) == 0:
             return f"no publisher connected on {self.cfg.costmap_topic}"
-        if self._odom_sub.get_num_connections() == 0:
+        if _links(self._odom_sub) == 0:
             return "no publisher connected on odom"
-        if self._scan_sub is not None and self._scan_sub.get_num_connections() == 0:
+        if self._scan_sub is not None and _links(self._scan_sub) == 0:
             return f"no publisher connected on {self.cfg.scan_topic}"
         return None
 
@@ -572,6 +580,17 @@ class PlannerNode:
     # --- the goal loop ---------------------------------------------------------------------
 
     def _execute(self, goal: MoveBaseGoal) -> None:
+        try:
+            self._run_goal(goal)
+        except Exception as exc:  # a bug must stop the robot and end the goal, not hang it
+            self._publish_zero()
+            rospy.logerr("planner_node: goal loop error: %s: %s", type(exc).__name__, exc)
+            if self.server.is_active():
+                self.server.set_aborted(
+                    MoveBaseResult(), f"planner error: {type(exc).__name__}: {exc}"
+                )
+
+    def _run_goal(self, goal: MoveBaseGoal) -> None:
         result = MoveBaseResult()
         try:
             goal_pose = self._pose_in_global_frame(goal.target_pose)
