@@ -1001,3 +1001,46 @@ def test_yaw_goal_tolerance_turns_in_place_before_success(ros_nodes, rospy_clien
         assert "heading" in client.get_goal_status_text()
     finally:
         robot.close()
+
+
+def test_quiet_client_keeps_a_transition_that_comes_before_send_goal_returns(rospy_client):
+    """A goal the server aborts at once: its DONE can arrive from the status thread before
+    send_goal stored the handle. The stock client dropped it (with the 'not tracking' error)
+    and bringup waited for a result that never came (a TIMEOUT instead of ABORTED)."""
+    from actionlib import CommState, SimpleGoalState
+    from actionlib_msgs.msg import GoalStatus
+    from move_base_msgs.msg import MoveBaseAction, MoveBaseGoal
+
+    from drl_local_planner.planner_node import QuietSimpleActionClient
+
+    class Handle:
+        def __init__(self, machine):
+            self.comm_state_machine = machine
+
+        def __eq__(self, other):
+            return other is not None and self.comm_state_machine is other.comm_state_machine
+
+        def get_comm_state(self):
+            return CommState.DONE
+
+        def get_goal_status(self):
+            return GoalStatus.ABORTED
+
+        def get_result(self):
+            return None
+
+        def get_goal_status_text(self):
+            return "aborted at once"
+
+    client = QuietSimpleActionClient("/early_probe", MoveBaseAction)
+    machine = object()
+
+    def send_goal(goal, transition_cb, feedback_cb):
+        transition_cb(Handle(machine))  # the server's answer, before the handle is returned
+        return Handle(machine)
+
+    client.action_client.send_goal = send_goal
+    done = []
+    client.send_goal(MoveBaseGoal(), done_cb=lambda status, result: done.append(status))
+    assert client.simple_state == SimpleGoalState.DONE
+    assert done == [GoalStatus.ABORTED]

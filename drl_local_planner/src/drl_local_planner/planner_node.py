@@ -112,16 +112,41 @@ def _links(subscriber) -> int:
 
 
 class QuietSimpleActionClient(actionlib.SimpleActionClient):
-    """A SimpleActionClient that ignores the late status of goals it no longer tracks.
+    """A SimpleActionClient that loses no transition of its goal and ignores old goals.
 
-    After ``send_goal`` replaces a goal, the server's next status still lists the old one
-    (finished goals stay listed for ``status_list_timeout``); the stock client logs "Got a
-    transition callback on a goal handle that we're not tracking" for it, an error that is
-    none. Transitions and feedback of the tracked goal are handled as before.
+    The stock client logs "Got a transition callback on a goal handle that we're not
+    tracking" in two cases. (1) A goal the server ends at once (an immediate abort): its
+    transition can come from the status thread before ``send_goal`` has stored the new
+    handle, and the stock client drops it, so the caller waits for a result that never
+    comes. Here such a transition is kept and replayed once the handle is stored. (2) The
+    late status of a goal it replaced (finished goals stay listed for
+    ``status_list_timeout``): ignored, as it is no error.
     """
+
+    def __init__(self, *args, **kwargs) -> None:
+        self._sending = False
+        self._early: List = []
+        self._early_lock = threading.Lock()
+        super().__init__(*args, **kwargs)
+
+    def send_goal(self, goal, done_cb=None, active_cb=None, feedback_cb=None):
+        with self._early_lock:
+            self._sending, self._early = True, []
+        try:
+            super().send_goal(goal, done_cb, active_cb, feedback_cb)
+        finally:
+            with self._early_lock:
+                self._sending, early = False, self._early
+                self._early = []
+        if any(gh == self.gh for gh in early):
+            # Once: the handler reads the goal's current state, the last transition's.
+            super()._handle_transition(self.gh)
 
     def _handle_transition(self, gh):
         if gh != self.gh:
+            with self._early_lock:
+                if self._sending:
+                    self._early.append(gh)  # perhaps the new goal's, before its handle
             return
         super()._handle_transition(gh)
 
