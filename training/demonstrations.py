@@ -318,7 +318,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         summary = {o: sum(r["outcome"] == o for r in records) for o in ("arrived", "collision")}
         print(f"{len(out['replay'])} transitions from {len(records)} tasks: {summary}")
         with open(args.out.with_suffix(".records.json"), "w") as f:
-            json.dump({"command": sys.argv, "scenario": scenario, "records": records}, f)
+            command = ["python", "-m", "training.demonstrations", *(argv or sys.argv[1:])]
+            json.dump({"command": command, "scenario": scenario, "records": records}, f)
         return 0
     if not args.demos.is_file():
         parser.error(f"no such demo file: {args.demos}")
