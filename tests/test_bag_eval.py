@@ -911,7 +911,10 @@ def test_replay_through_another_planner(tmp_path, store, msgs, capsys):
     rows = list(csv.DictReader(steps.open()))
     assert len(rows) == 20
     late = [r for r in rows if float(r["t"]) > 2.2]
-    assert late and all(r["safety_stop"] == "True" for r in late)
+    # Everything lethal from 2.1 s: DWA finds no arc and turns in place, which the stop zone
+    # lets a round robot in contact do (its footprint covers no new cell); it never drives.
+    assert late and all(float(r["our_v"]) == 0.0 for r in late)
+    assert all(r["safety_stop"] == "True" or float(r["our_w"]) != 0.0 for r in late)
 
 
 def test_replay_needs_the_costmap(tmp_path, store, msgs, capsys):

@@ -102,11 +102,14 @@ def test_master_is_up_answers_and_times_out_without_touching_the_default_timeout
     silent = socket.socket()
     silent.bind(("127.0.0.1", 0))
     silent.listen(1)
+    # Whatever the process-wide default is (other code in this process may have set one),
+    # the probe leaves it as it found it: rospy's sockets are not affected.
+    default = socket.getdefaulttimeout()
     try:
         started = time.monotonic()
         assert not master_is_up(f"http://127.0.0.1:{silent.getsockname()[1]}/", timeout=0.3)
         assert time.monotonic() - started < 2.0
-        assert socket.getdefaulttimeout() is None  # rospy's sockets are not affected
+        assert socket.getdefaulttimeout() == default
     finally:
         silent.close()
 
