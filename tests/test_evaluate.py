@@ -167,21 +167,32 @@ def test_a_fixed_task_keeps_its_start_and_goal_and_reports_every_field():
     assert set(rec) >= {"safety_stops", "mean_abs_delta_w", "return", "reason", "aborted"}
 
 
-def test_a_stalled_robot_is_aborted_by_the_nodes_patience():
-    """The node aborts a goal without 0.1 m of progress in controller_patience (15 s): so does
-    the evaluation, and says so."""
+def test_a_stalled_robot_runs_the_nodes_recovery_behaviours():
+    """The node answers a goal without 0.1 m of progress in controller_patience (15 s) with
+    its recovery behaviours (clear the costmap, rotate, back off) before it aborts: so does
+    the evaluation, until the episode's step limit."""
     from drl_local_planner.local_planner import Decision, LocalPlanner, SafeLocalPlanner
 
-    class Spin(LocalPlanner):
-        name = "spin"
+    class Stuck(LocalPlanner):
+        name = "stuck"
 
         def decide(self, inputs):
-            return Decision(command=(0.0, 0.9))
+            return Decision(command=(0.0, 0.0))
+
+    from drl_local_planner.planner_config import safety_config
+    from drl_local_planner.safety import SafetyLayer
+
+    def stuck():  # behind the node's own safety layer
+        return SafeLocalPlanner(Stuck(), SafetyLayer(safety_config(PlannerNodeConfig())))
 
     env = ev.make_env(ev.generated_set("static", ev.TEST_SEED, 1))
-    rec = ev.run_task(env, SafeLocalPlanner(Spin()), ev.Task(seed=ev.TEST_SEED))
-    assert rec["outcome"] == "aborted" and rec["aborted"]
-    assert rec["steps"] == 76  # patience 15 s = 75 periods: over at the next cycle
+    rec = ev.run_task(env, stuck(), ev.Task(seed=ev.TEST_SEED))
+    assert rec["recoveries"][:2] == ["clear_costmap", "rotate"]
+    assert rec["outcome"] == "timeout" and rec["steps"] == 300  # the paper's 60 s limit
+    # Without recovery behaviours the node aborts at the first stall, after 76 cycles.
+    node = PlannerNodeConfig(recovery_behaviors=[])
+    rec = ev.run_task(env, stuck(), ev.Task(seed=ev.TEST_SEED), node=node)
+    assert rec["outcome"] == "aborted" and rec["steps"] == 76
     assert "no progress for 15.2 s (patience 15 s)" in rec["reason"]
     assert rec["path_length"] < 0.01
 

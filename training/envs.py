@@ -198,6 +198,11 @@ class NavEnvBase(gym.Env):
         """What a deployed local planner gets this step (``local_planner.PlannerInputs``)."""
         raise NotImplementedError
 
+    def clear_costmap(self) -> None:
+        """Forget the local costmap's obstacles, as costmap_node's ``clear_costmaps`` does
+        (the recovery behaviour ``clear_costmap``); the next scan fills it again."""
+        raise NotImplementedError
+
     def replan(self) -> None:
         """Plan again from the robot's pose now, as planner_node does at ``planner_frequency``;
         a failed plan keeps the old one (as the node does)."""
@@ -332,6 +337,9 @@ class InProcessNavEnv(NavEnvBase):
 
     def replan(self) -> None:
         self._replanned(self._static, self.sim.robot_pose()[:2], self.sim.footprint_radius())
+
+    def clear_costmap(self) -> None:
+        self.costmap = LocalCostmap(self.costmap_cfg)
 
     # Classical baselines read the robot state, the raw sensors and the costmap.
     def robot_pose(self) -> Tuple[float, float, float]:

@@ -60,7 +60,13 @@ import yaml
 
 from drl_local_planner.local_planner import PLANNERS, LocalPlanner, SafeLocalPlanner
 from drl_local_planner.planner import GoalStatus, ReplanSchedule
-from drl_local_planner.planner_config import PlannerNodeConfig, build_planner, goal_monitor
+from drl_local_planner.planner_config import (
+    PlannerNodeConfig,
+    build_planner,
+    goal_monitor,
+    recovery_config,
+)
+from drl_local_planner.recovery import GoalRecovery
 from training.envs import InProcessNavEnv, NavEnvBase, NavEnvConfig
 
 TRANSPORTS = ("inprocess", "ros")
@@ -268,9 +274,13 @@ def run_task(
 ) -> Dict[str, Any]:
     """One task through the deployed decision path; the per-task record.
 
-    Each cycle, as planner_node's: the goal monitor (patience, time limit), the planner's
-    decision (safety-filtered unless ``safety`` is False), the command for one control
-    period, then a replan when due.
+    Each cycle, as planner_node's: the goal monitor (patience, time limit) gated by the
+    node's recovery behaviours (a stall or an oscillation runs clear_costmap, rotate,
+    back_off in turn before the goal is aborted), the running behaviour's command or the
+    planner's decision (safety-filtered unless ``safety`` is False), the command for one
+    control period, then a replan when due. Not mirrored: ``~yaw_goal_tolerance`` (the
+    node's default, pi, accepts any heading) and planning from the nearest free cell when
+    the start touches an obstacle (the env falls back to a straight plan).
 
     For demonstrations (``training.demonstrations``): ``snap_to_actions`` executes the
     nearest action of the env's action table instead of the command (so the states are those
@@ -284,27 +294,42 @@ def run_task(
     planner.reset(goal, env.path)
     inputs = env.planner_inputs()
     monitor = goal_monitor(node, goal, inputs.now)
+    recovery = GoalRecovery(recovery_config(node), 1.0 / node.controller_frequency)
     replan = ReplanSchedule(node.planner_frequency, inputs.now)
+    recoveries: List[str] = []
     start_time = inputs.now
     total, ws, stops, length = 0.0, [], 0, 0.0
     outcome, stationary_collision, reason = "", False, ""
     pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
     while True:
-        status = monitor.update(inputs.now, inputs.robot_pose[:2])
+        xy, yaw = inputs.robot_pose[:2], inputs.robot_pose[2]
+        status = recovery.gate(monitor.update(inputs.now, xy, yaw), monitor, inputs.now, xy)
+        if recovery.started:
+            recoveries.append(recovery.started)
         if status == GoalStatus.ABORTED:
             outcome, reason = "aborted", monitor.reason
             break
         if status == GoalStatus.SUCCEEDED:
             outcome, reason = "arrived", monitor.reason
             break
-        if safety:
-            decision = planner.decide(inputs)
+        if recovery.active:
+            step, reasons = recovery.cycle(
+                planner.safety, inputs.costmap_view(), inputs.now, inputs.stamps, monitor
+            )
+            if step.clear_costmap:
+                env.clear_costmap()
+            stops += int(bool(reasons))
+            v, w = step.command
         else:
-            decision = planner.planner.decide(inputs)
-            if decision.reasons:
-                decision.command = (0.0, 0.0)
-        stops += int(decision.stopped_by_safety)
-        v, w = decision.command
+            if safety:
+                decision = planner.decide(inputs)
+            else:
+                decision = planner.planner.decide(inputs)
+                if decision.reasons:
+                    decision.command = (0.0, 0.0)
+            stops += int(decision.stopped_by_safety)
+            recovery.note_command(decision.command)
+            v, w = decision.command
         speed = abs(float(inputs.velocity[0]))
         if snap_to_actions:
             action = env.actions.nearest(v, w)
@@ -345,6 +370,7 @@ def run_task(
         "return": total,
         "mean_abs_delta_w": mean_abs_delta_w(ws),
         "safety_stops": stops,
+        "recoveries": recoveries,
         "score": time_normalised_score(outcome == "arrived", sim_time, task.ref_length),
         "reason": reason,
     }

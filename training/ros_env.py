@@ -472,6 +472,9 @@ class RosBridgeNavEnv(NavEnvBase):
     def replan(self) -> None:
         self._replanned(self._static, self._pose[:2], self._radius)
 
+    def clear_costmap(self) -> None:
+        self._clear_srv()
+
     def robot_pose(self) -> Tuple[float, float, float]:
         """The robot's pose at the current step (map frame)."""
         return self._pose
