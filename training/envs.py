@@ -226,7 +226,10 @@ class NavEnvBase(gym.Env):
         v, w = self.actions.command(int(action))
         return self.step_velocity(v, w)
 
-    def step_velocity(self, v: float, w: float):
+    def step_velocity(self, v: float, w: float, observe: bool = True):
+        """One control period under (v, w). ``observe=False`` skips building the policy
+        observation (the obs returned is None): evaluation's planners build their own from
+        ``planner_inputs()``, so the env's copy would be built for nothing every step."""
         raise NotImplementedError
 
 
@@ -289,11 +292,13 @@ class InProcessNavEnv(NavEnvBase):
             )
             self.costmap.compute_costs()
 
-    def _observe(self, report, pose=None) -> Observation:
+    def _observe(self, report, pose=None, observe: bool = True) -> Optional[Observation]:
         """Costmap update and observation; `pose` is the sim's robot pose now (read if None)."""
         if pose is None:
             pose = self.sim.robot_pose()
         self._update_costmap(report, pose)
+        if not observe:
+            return None
         return self.builder.build(
             self.costmap.occupancy(),
             self.costmap.resolution,
@@ -303,17 +308,17 @@ class InProcessNavEnv(NavEnvBase):
             self.sim.robot_velocity(),
         )
 
-    def step_velocity(self, v: float, w: float):
-        """One control period under (v, w): what classical baselines drive with."""
+    def step_velocity(self, v: float, w: float, observe: bool = True):
         self.sim.command(v, w)
         report = self.sim.step()
         pose = self.sim.robot_pose()
-        observation = self._observe(report, pose)
+        observation = self._observe(report, pose, observe)
         reward, terminated, truncated, facts = self.task.step(pose[:2], bool(report.collisions))
         info = dict(
             facts, pose=pose, goal=self.task.goal, hit=sorted({c.hit for c in report.collisions})
         )
-        return obs_dict(observation), reward, terminated, truncated, info
+        obs = None if observation is None else obs_dict(observation)
+        return obs, reward, terminated, truncated, info
 
     def planner_inputs(self):
         from drl_local_planner.local_planner import PlannerInputs

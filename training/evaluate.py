@@ -339,7 +339,7 @@ def run_task(
                 record(obs, action, reward, next_obs, terminated, truncated)
             obs = next_obs
         else:
-            _, reward, terminated, truncated, info = env.step_velocity(v, w)
+            _, reward, terminated, truncated, info = env.step_velocity(v, w, observe=False)
         total += reward
         ws.append(w)
         inputs = env.planner_inputs()

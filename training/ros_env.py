@@ -420,19 +420,21 @@ class RosBridgeNavEnv(NavEnvBase):
         }
         return obs_dict(obs), info
 
-    def _observe(self, stamp_ns: int):
+    def _observe(self, stamp_ns: int, observe: bool = True):
         grid = self._grids.wait(stamp_ns, self.timeout, "costmap")
         odom = self._odoms.wait(stamp_ns, self.timeout, "odometry")
         pose = _pose_of(odom)
         twist = odom.twist.twist
         velocity = (twist.linear.x, twist.angular.z)
-        observation = self.builder.build(
-            grid.data, grid.resolution, grid.origin, pose, self.path, velocity
-        )
+        observation = None
+        if observe:
+            observation = self.builder.build(
+                grid.data, grid.resolution, grid.origin, pose, self.path, velocity
+            )
         self._stamp_ns, self._grid_now, self._velocity = stamp_ns, grid, velocity
         return observation, pose
 
-    def step_velocity(self, v: float, w: float):
+    def step_velocity(self, v: float, w: float, observe: bool = True):
         from geometry_msgs.msg import Twist
 
         command = Twist()
@@ -440,13 +442,13 @@ class RosBridgeNavEnv(NavEnvBase):
         answer = self._step_srv(use_command=True, command=command)
         if not answer.success:
             raise RuntimeError(f"sim step refused: {answer.message}")
-        obs, _ = self._observe(answer.stamp.to_nsec())
+        obs, _ = self._observe(answer.stamp.to_nsec(), observe)
         pose = (answer.pose.x, answer.pose.y, answer.pose.theta)
         # The step's ground-truth Pose2D carries the yaw exactly (odometry as a quaternion).
         self._pose = pose
         reward, terminated, truncated, facts = self.task.step(pose[:2], bool(answer.collision))
         info = dict(facts, pose=pose, goal=self.task.goal, hit=sorted(answer.hit))
-        return obs_dict(obs), reward, terminated, truncated, info
+        return (None if obs is None else obs_dict(obs)), reward, terminated, truncated, info
 
     # --- what a deployed planner reads (as InProcessNavEnv offers it) ------------------------
 

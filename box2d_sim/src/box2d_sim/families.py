@@ -356,6 +356,16 @@ def lay_out_office(
         else:
             keep_clear.append((centre - reach, lo, centre + reach, hi))
 
+    def partition(lo: float, hi: float, at: float, door_prob: float) -> None:
+        """A wall along y from lo to hi at x = at, with one door drawn with door_prob."""
+        doors = []
+        if gen.random() < door_prob:
+            w = _uniform(gen, cfg.door_width)
+            doors.append((_door_centre(lo + 0.5 * t, hi - 0.5 * t, w, gen), w))
+        b.wall("room_wall", "y", lo, hi, at, t, doors)
+        for middle, w in doors:
+            door_zone("y", middle, at, w)
+
     for x0, x1 in spans:
         for below in (True, False):
             y0, y1 = (0.0, y_lo) if below else (y_hi, arena)
@@ -371,23 +381,11 @@ def lay_out_office(
                 door_zone("x", middle, front, w)
             wall_lo, wall_hi = (y0, front) if below else (front, y1)
             for xb in edges[1:-1]:
-                inner = []
-                if gen.random() < cfg.connecting_door_prob:
-                    w = _uniform(gen, cfg.door_width)
-                    inner.append((_door_centre(wall_lo + 0.5 * t, wall_hi - 0.5 * t, w, gen), w))
-                b.wall("room_wall", "y", wall_lo, wall_hi, xb, t, inner)
-                for middle, w in inner:
-                    door_zone("y", middle, xb, w)
+                partition(wall_lo, wall_hi, xb, cfg.connecting_door_prob)
             side = None
             if cross is not None:
                 side = x1 - 0.5 * t if x1 == cross[0] else x0 + 0.5 * t
-                inner = []
-                if gen.random() < cfg.side_door_prob:
-                    w = _uniform(gen, cfg.door_width)
-                    inner.append((_door_centre(wall_lo + 0.5 * t, wall_hi - 0.5 * t, w, gen), w))
-                b.wall("room_wall", "y", wall_lo, wall_hi, side, t, inner)
-                for middle, w in inner:
-                    door_zone("y", middle, side, w)
+                partition(wall_lo, wall_hi, side, cfg.side_door_prob)
             # Room interiors: inside the partitions (centred on the edges), the side wall
             # (inside the block) and the arena walls (outside the arena).
             first = x0 + t if side is not None and side < 0.5 * (x0 + x1) else x0

@@ -90,7 +90,13 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from box2d_sim import pose2d
-from drl_local_planner.run_metrics import goal_outcome, goal_success, path_length, summarize_goals
+from drl_local_planner.run_metrics import (
+    GOAL_STATUS_NAMES,
+    goal_outcome,
+    goal_success,
+    path_length,
+    summarize_goals,
+)
 
 __all__ = [
     "BagData",
@@ -133,18 +139,6 @@ __all__ = [
 ]
 
 SUCCEEDED = 3
-STATUS_NAMES = {
-    0: "PENDING",
-    1: "ACTIVE",
-    2: "PREEMPTED",
-    3: "SUCCEEDED",
-    4: "ABORTED",
-    5: "REJECTED",
-    6: "PREEMPTING",
-    7: "RECALLING",
-    8: "RECALLED",
-    9: "LOST",
-}
 REST_SPEED = 0.02
 """m/s below which (with |w| < REST_TURN) the robot is at rest."""
 REST_TURN = 0.05
@@ -1738,7 +1732,7 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
         )
         hits_known = n_collisions if math.isfinite(n_collisions) else 0
         outcome = goal_outcome(reached, hits_known, duration > cfg.time_limit)
-        name = STATUS_NAMES.get(window.status, "") if window.status is not None else ""
+        name = GOAL_STATUS_NAMES.get(window.status, "") if window.status is not None else ""
         status = (f"{name}: {window.text}" if name else window.text).strip(": ")
         if not math.isfinite(n_collisions):
             status += " (collisions not measured)"

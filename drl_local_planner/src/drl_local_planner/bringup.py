@@ -37,7 +37,12 @@ import yaml
 
 from box2d_sim.pose2d import quaternion_from_yaw
 from drl_local_planner.processes import ManagedProcess, ProcessGroup, free_port, wait_for_master
-from drl_local_planner.run_metrics import goal_success, path_length, summarize_goals
+from drl_local_planner.run_metrics import (
+    GOAL_STATUS_NAMES,
+    goal_success,
+    path_length,
+    summarize_goals,
+)
 
 __all__ = [
     "RECORDED_TOPICS",
@@ -85,19 +90,6 @@ RECORDED_TOPICS = (
 )
 """What `rosbag record` writes: an explicit list, so markers and images stay out of the bag."""
 
-# actionlib_msgs/GoalStatus values; TIMEOUT is ours (cancelled after --goal-timeout).
-_STATE_NAMES = {
-    0: "PENDING",
-    1: "ACTIVE",
-    2: "PREEMPTED",
-    3: "SUCCEEDED",
-    4: "ABORTED",
-    5: "REJECTED",
-    6: "PREEMPTING",
-    7: "RECALLING",
-    8: "RECALLED",
-    9: "LOST",
-}
 SETTLE_S = 1.0
 """Sim seconds between "graph up" and the first goal (a fresh tf listener is empty)."""
 COLLISION_GAP_S = 0.5
@@ -753,7 +745,7 @@ def _send_goal(client, goal: Goal, yaw: float, timeout: float, group: ProcessGro
     while True:
         now = rospy.get_rostime().to_sec()
         if client.simple_state == actionlib.SimpleGoalState.DONE:
-            state = _STATE_NAMES.get(client.get_state(), str(client.get_state()))
+            state = GOAL_STATUS_NAMES.get(client.get_state(), str(client.get_state()))
             return state, t_start, now, client.get_goal_status_text()
         if now - t_start >= timeout:
             client.cancel_goal()

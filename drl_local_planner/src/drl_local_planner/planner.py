@@ -231,7 +231,7 @@ def nearest_free_point(
 
     A robot touching an obstacle starts inside the inflated region: move_base plans from it
     anyway (its planners clear the robot's own cell); here the plan starts at this point."""
-    from drl_local_planner.global_planner import inflate_obstacles
+    from drl_local_planner.global_planner import _obstacle_mask, inflate_obstacles
 
     arr = np.asarray(grid).astype(np.int16)
     res = float(resolution)
@@ -242,10 +242,7 @@ def nearest_free_point(
     reach = math.ceil((max_distance + robot_radius) / res) + 1
     x0, x1 = max(0, mx - reach), min(arr.shape[1], mx + reach + 1)
     y0, y1 = max(0, my - reach), min(arr.shape[0], my + reach + 1)
-    window = arr[y0:y1, x0:x1]
-    obstacles = window >= occupied_threshold
-    if not allow_unknown:
-        obstacles |= window < 0
+    obstacles = _obstacle_mask(arr[y0:y1, x0:x1], allow_unknown, occupied_threshold)
     blocked, _ = inflate_obstacles(obstacles, res, robot_radius)
     if not blocked[my - y0, mx - x0]:
         return (float(point[0]), float(point[1]))

@@ -894,16 +894,7 @@ class PlannerNode:
         if last is not None and last[0] == self.cfg.global_frame and np.array_equal(last[1], path):
             return  # latched: subscribers already hold this plan
         self._published_plan = (self.cfg.global_frame, np.array(path, copy=True))
-        msg = Path()
-        msg.header.frame_id = self.cfg.global_frame
-        msg.header.stamp = rospy.Time.now()
-        for x, y in path:
-            pose = PoseStamped()
-            pose.header = msg.header
-            pose.pose.position.x, pose.pose.position.y = float(x), float(y)
-            pose.pose.orientation.w = 1.0
-            msg.poses.append(pose)
-        self.plan_pub.publish(msg)
+        self.plan_pub.publish(self._path_msg(path))
 
     def _publish_debug(self, decision, frame: str, robot_pose) -> None:
         # Each topic is built only for subscribers: nobody watching costs nothing.

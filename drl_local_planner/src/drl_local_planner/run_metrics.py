@@ -16,7 +16,28 @@ from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["OUTCOMES", "goal_outcome", "goal_success", "path_length", "summarize_goals"]
+__all__ = [
+    "GOAL_STATUS_NAMES",
+    "OUTCOMES",
+    "goal_outcome",
+    "goal_success",
+    "path_length",
+    "summarize_goals",
+]
+
+GOAL_STATUS_NAMES = {
+    0: "PENDING",
+    1: "ACTIVE",
+    2: "PREEMPTED",
+    3: "SUCCEEDED",
+    4: "ABORTED",
+    5: "REJECTED",
+    6: "PREEMPTING",
+    7: "RECALLING",
+    8: "RECALLED",
+    9: "LOST",
+}
+"""actionlib_msgs/GoalStatus values by number."""
 
 OUTCOMES = ("success", "collision", "timeout", "aborted")
 
