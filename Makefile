@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 ROSENV := source catkin_ws/devel/setup.bash &&
 
-.PHONY: setup test lint pytest bench sim demo train clean
+.PHONY: setup test lint pytest bench sim demo train clean fuzz soak
 
 setup:
 	@bash tools/setup.sh
@@ -23,6 +23,18 @@ test: lint pytest
 
 bench: setup
 	$(ROSENV) $(PY) -m tests.benchmarks
+
+# Hypothesis on every subscribed topic and service of sim_node, costmap_node and planner_node
+# through a real master: FUZZ_EXAMPLES per input (`make test` runs a few of each).
+FUZZ_EXAMPLES ?= 500
+fuzz: setup
+	$(ROSENV) FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/test_fuzz.py
+
+# 2,000 goals through the whole graph (default world, its people), every node measured while
+# it drives (RSS, latency, commands); hours, so not in `make test`. Options in ARGS, e.g.
+# `make soak ARGS="--goals 200 --record docs/soak/NAME.json"`.
+soak: setup
+	$(ROSENV) $(PY) tools/soak.py $(ARGS)
 
 # Runs the simulator alone on the shipped default world (free-run, real time) with its own
 # master; watch it with `rostopic hz /scan` in another shell.

@@ -391,13 +391,63 @@ def test_collision_message_and_close_scan_are_collisions(tmp_path, store, msgs):
 
 
 def test_aborted_result_and_unfinished_goal(tmp_path, store, msgs):
+    """The bag ends before the second goal does: its outcome is unknown ("unfinished"),
+    not a failure, so the rates and the BARN score leave it out (it was counted aborted)."""
     messages = straight_drive(msgs, status=4)
     messages.append(("/move_base/goal", 4.0, msgs.action_goal(4.0, "late", 9.0, 0.0)))
     messages.append(("/odom", 6.0, msgs.odom(6.0, 2.0, 0.0, 0.0)))
-    goals = evaluate(write_bag(tmp_path / "abort.bag", store, messages))["windows"]
-    assert [g.outcome for g in goals] == ["aborted", "aborted"]
+    result = evaluate(write_bag(tmp_path / "abort.bag", store, messages))
+    goals = result["windows"]
+    assert [g.outcome for g in goals] == ["aborted", "unfinished"]
     assert goals[0].status.startswith("ABORTED")
     assert goals[1].status == "bag ended" and goals[1].duration_s == pytest.approx(2.0)
+    assert math.isnan(goals[1].barn_score) and "unfinished" in goals[1].na["barn_score"]
+    summary = result["summary"]
+    assert (summary["goals"], summary["unfinished"]) == (1, 1)
+    assert (summary["aborted_rate"], summary["success_rate"]) == (1.0, 0.0)
+    assert summary["mean_time_s"] == pytest.approx(4.0)  # the aborted goal's alone
+    assert "unfinished (bag ended first)" in bag_eval.format_table({"b": result})
+
+
+def test_only_unfinished_goals_leave_the_rates_n_a(tmp_path, store, msgs):
+    messages = [m for m in straight_drive(msgs) if not m[0].startswith("/move_base")]
+    messages.append(("/move_base/goal", 1.0, msgs.action_goal(1.0, "far", 9.0, 0.0)))
+    result = evaluate(write_bag(tmp_path / "cut.bag", store, messages))
+    summary = result["summary"]
+    assert [g.outcome for g in result["windows"]] == ["unfinished"]
+    assert summary["success_rate"] is None and summary["aborted_rate"] is None
+    assert "every goal is unfinished" in summary["na"]["success_rate"]
+    # One the bag ends at is reached all the same: a success.
+    messages[-1] = ("/move_base/goal", 1.0, msgs.action_goal(1.0, "near", 2.0, 0.0))
+    result = evaluate(write_bag(tmp_path / "reached.bag", store, messages))
+    assert [g.outcome for g in result["windows"]] == ["success"]
+
+
+def test_goal_windows_use_the_header_stamps_not_the_record_times(tmp_path, store, msgs):
+    """Finding 7: the goal reached the recorder 0.3 s after its stamp and the result 0.4 s
+    after the planner sent it, while the robot rolled on 0.2 m. By record time the window
+    started and ended late (final distance 0.2 m for a goal the planner had reached); by
+    the stamps it is the planner's: 4 s, 2 m, at the goal."""
+    drive = straight_drive(msgs, t0=1.0)
+    messages = [m for m in drive if not m[0].startswith("/move_base")]
+    messages.append(("/move_base/goal", 1.3, msgs.action_goal(1.0, "g", 2.0, 0.0)))
+    messages.append(("/move_base/result", 5.4, msgs.action_result(5.0, "g", 3)))
+    for k in range(1, 5):  # rolling on after the result
+        t = 5.0 + 0.1 * k
+        messages.append(("/odom", t, msgs.odom(t, 2.0 + 0.05 * k, 0.0, 0.5)))
+    (goal,) = evaluate(write_bag(tmp_path / "late.bag", store, messages))["windows"]
+    assert (goal.t_start, goal.t_end) == pytest.approx((1.0, 5.0))
+    assert goal.final_distance_m == pytest.approx(0.0, abs=1e-9)
+    assert goal.path_length_m == pytest.approx(2.0)
+    assert goal.duration_s == pytest.approx(4.0)
+    assert goal.outcome == "success"
+    # Goals stamped by another clock (a laptop 30 s behind) are aligned like any stream.
+    laptop = [
+        (topic, t, msgs.action_goal(t - 30.0, "g", 2.0, 0.0) if topic.endswith("goal") else m)
+        for topic, t, m in messages
+    ]
+    (goal,) = evaluate(write_bag(tmp_path / "laptop.bag", store, laptop))["windows"]
+    assert (goal.t_start, goal.t_end) == pytest.approx((1.3, 5.0))
 
 
 def test_move_base_simple_goals_end_at_the_next_goal(tmp_path, store, msgs):
@@ -458,6 +508,11 @@ def test_truncated_bag_is_a_clear_error_and_salvage_reads_the_intact_part(
     data = bag_eval.read_bag(cut, salvage=True)
     assert "intact chunks" in data.notes[0]
     assert 0 < len(data.goals) < 5 and len(data.odom) > 0
+    # The cut falls in a drive: its goal is there, its result is not. Every drive of the bag
+    # succeeded: the one cut off is unfinished, not aborted (finding 7).
+    assert len(data.results) == len(data.goals) - 1
+    goals = bag_eval.evaluate(data, bag_eval.TopicConfig(), bag_eval.EvalConfig())["windows"]
+    assert [g.outcome for g in goals] == ["success"] * (len(goals) - 1) + ["unfinished"]
 
 
 def test_unindexed_bag_says_so_and_salvage_reads_it_all(tmp_path, store, msgs, capsys):
@@ -875,7 +930,7 @@ def replay_rows(bag: Path, planner=None, cfg=None):
     data = bag_eval.read_bag(bag, names, replay_inputs=True)
     result = bag_eval.evaluate(data, names, cfg)
     ctx = result["context"]
-    spans, _ = bag_eval.windows(data, ctx.traj, ctx.tree, cfg)
+    spans, _ = bag_eval.windows(data, ctx.traj, ctx.tree, cfg, ctx.tb)
     return bag_eval.replay(planner or bag_eval.make_core(str(MODEL), 0.2, 0.2), ctx, spans)
 
 

@@ -15,8 +15,8 @@ from typing import List, Optional, Tuple
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
+from tests.message_strategies import Context, laser_scans
 from tests.test_sim_node import SimClient, _wait_for, _write_world
 
 pytestmark = pytest.mark.ros
@@ -273,30 +273,9 @@ def test_two_sensors_bad_scans_and_faults(ros_nodes, rospy_client, tmp_path):
         watcher.wait_grid_at(last.stamp, costmap)
         _wait_for(lambda: "sensor scan2" in costmap.log(), 5.0, "stale sensor warning", costmap)
 
-        # Random LaserScans on the second sensor: the node stays alive.
-        stamps = st.sampled_from([last.stamp, last.stamp + rospy_client.Duration(100), None])
-        floats = st.floats(width=32, allow_nan=True, allow_infinity=True)
-        small = st.floats(-7.0, 7.0, width=32)
-
-        @st.composite
-        def scans(draw):
-            n = draw(st.integers(0, 300))
-            if draw(st.booleans()):
-                a0, inc = draw(small), draw(st.floats(-0.125, 0.125, width=32))
-                a1 = a0 + inc * max(n - 1, 0) + draw(st.sampled_from([0.0, inc, 1.0]))
-            else:
-                a0, inc, a1 = draw(floats), draw(floats), draw(floats)
-            stamp = draw(stamps)
-            msg = _scan_msg(
-                stamp if stamp is not None else rospy_client.Time(0),
-                (0.0, 1.0),
-                2,
-                draw(st.lists(floats, min_size=n, max_size=n)),
-                frame=draw(st.sampled_from(["laser", "base_link", "", "nowhere"])),
-            )
-            msg.angle_min, msg.angle_increment, msg.angle_max = a0, inc, a1
-            msg.range_min, msg.range_max = draw(floats), draw(floats)
-            return msg
+        # Random LaserScans on the second sensor: the node stays alive (the strategy is the
+        # fuzz suite's, tests/test_fuzz.py, which throws 500 per input at every node).
+        ctx = Context(now=lambda: last.stamp)
 
         @settings(
             max_examples=30,
@@ -304,7 +283,7 @@ def test_two_sensors_bad_scans_and_faults(ros_nodes, rospy_client, tmp_path):
             database=None,
             suppress_health_check=list(HealthCheck),
         )
-        @given(msg=scans())
+        @given(msg=laser_scans(ctx))
         def fuzz(msg):
             scan2.publish(msg)
             time.sleep(0.01)
@@ -395,5 +374,50 @@ def test_a_scan_slightly_older_than_the_last_is_dropped_not_a_wipe(
         assert costmap.alive()
     finally:
         scan.unregister()
+        watcher.close()
+        client.close()
+
+
+def test_tf_stamp_problem_names_the_reason():
+    from drl_local_planner.ros_time import LATEST_TF_STAMP_S, tf_stamp_problem
+
+    assert tf_stamp_problem(100.0, 100.0, 5.0) == ""
+    assert tf_stamp_problem(104.0, 100.0, 5.0) == ""
+    assert "in the future" in tf_stamp_problem(106.0, 100.0, 5.0)
+    assert tf_stamp_problem(106.0, 0.0, 5.0) == ""  # no clock yet: nothing to compare with
+    assert tf_stamp_problem(106.0, 100.0, None) == ""  # None: only the range is checked
+    assert "32-bit" in tf_stamp_problem(LATEST_TF_STAMP_S + 1.0, 0.0, None)
+
+
+def test_transforms_stamped_far_ahead_are_dropped_not_fatal(ros_nodes, rospy_client, tmp_path):
+    """Found by tests/test_fuzz.py: one tf stamped at the end of the 32-bit time range
+    terminated costmap_node inside tf2 ("Time is out of dual 32-bit range"); one stamped a
+    while ahead became its frame's newest entry, after which tf2 refused every real one. Both
+    are dropped with a warning; the grid keeps following the simulator's transforms."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    client, costmap = _start(ros_nodes, rospy_client, tmp_path)
+    ns = ros_nodes.namespace
+    watcher = CostmapWatcher(rospy_client, ns)
+    tf_pub = rospy_client.Publisher(f"{ns}/tf", TFMessage, queue_size=10)
+    try:
+        _wait_for(watcher.connected, 10.0, "costmap topics", costmap)
+        _wait_for(lambda: tf_pub.get_num_connections() > 0, 10.0, "tf link", costmap)
+        first = client.step(0.0, 0.0)
+        watcher.wait_grid_at(first.stamp, costmap)
+        for secs, nsecs in ((2**32 - 1, 999_999_998), (first.stamp.secs + 100, 0)):
+            t = TransformStamped(child_frame_id="base_link")
+            t.header.frame_id, t.header.stamp = "odom", rospy_client.Time(secs, nsecs)
+            t.transform.translation.x, t.transform.rotation.w = 3.0, 1.0
+            tf_pub.publish(TFMessage(transforms=[t]))
+        _wait_for(lambda: "dropped" in costmap.log(), 5.0, "the drop warning", costmap)
+        time.sleep(0.3)
+        assert costmap.alive(), costmap.log()
+        later = client.step(0.0, 0.0)
+        # The robot is still at the origin: the transform 3 m ahead was not used.
+        _wall_cells_ok(watcher.wait_grid_at(later.stamp, costmap))
+    finally:
+        tf_pub.unregister()
         watcher.close()
         client.close()

@@ -17,7 +17,7 @@ UNTRAINED = ROOT / "drl_local_planner/models/d3qn_untrained.pt"
 SUITES = ROOT / "training/suites"
 
 
-def record(ret, success, steps, collision, timeout, dw, aborted=False):
+def record(ret, success, steps, collision, timeout, dw, aborted=False, stalled=False):
     return {
         "return": ret,
         "success": success,
@@ -25,6 +25,7 @@ def record(ret, success, steps, collision, timeout, dw, aborted=False):
         "collision": collision,
         "timeout": timeout,
         "aborted": aborted,
+        "stalled": stalled,
         "stationary_collision": False,
         "mean_abs_delta_w": dw,
         "safety_stops": 2,
@@ -57,9 +58,10 @@ def test_summarize_hand_computed_row():
         record(-600.0, False, 5, True, False, 0.3),
         record(-100.0, False, 300, False, True, 0.2),
         record(300.0, True, 40, False, False, 0.2),
-        record(0.0, False, 75, False, False, 0.2, aborted=True),
+        record(0.0, False, 75, False, False, 0.2, aborted=True, stalled=True),
     ]
     row = ev.summarize("vfh", "static", episodes, noise_std=0.1, transport="ros")
+    assert row.stall_rate == pytest.approx(0.2)
     assert (row.method, row.test_set, row.episodes) == ("vfh", "static", 5)
     assert row.expected_return == pytest.approx(0.0)  # (400 - 600 - 100 + 300 + 0) / 5
     assert row.success_rate == pytest.approx(0.4)
@@ -195,6 +197,7 @@ def test_a_stalled_robot_runs_the_nodes_recovery_behaviours():
     assert rec["outcome"] == "aborted" and rec["steps"] == 76
     assert "no progress for 15.2 s (patience 15 s)" in rec["reason"]
     assert rec["path_length"] < 0.01
+    assert rec["stalled"]  # failed, and not 0.1 m moved in its last 50 cycles
 
 
 # --- the command line -------------------------------------------------------------------------
@@ -340,10 +343,10 @@ def test_learned_planners_agree_through_both_transports_on_a_suite(
     for task in suite.tasks:
         task.max_steps = 60  # the agreement, not the outcome, is what is tested
     out = both_transports(ros_master, planners, [suite], tmp_path)
-    # World-file tasks: the same outcomes, but not yet step for step: the two trajectories part
-    # by millimetres after some tens of steps (generated worlds agree exactly). Not explained
-    # yet; an open item in the README.
-    assert_agree(out, exact=False)
+    # World-file tasks agree step for step too. They parted by millimetres once: the robot
+    # started on a cell edge, and a beam along that edge fell on either side of it by the
+    # float32 rounding of the LaserScan angles (the sim now casts along the message's angles).
+    assert_agree(out)
     out = both_transports(
         ros_master, planners, [ev.generated_set("static", ev.TEST_SEED, 2)], tmp_path
     )

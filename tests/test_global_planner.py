@@ -200,3 +200,17 @@ def test_corridor_search_equals_search_on_the_masked_grid(seed):
     if len(outside):
         (oy, ox) = outside[0]
         assert astar(blocked, factor, (int(ox), int(oy)), (int(gx), int(gy)), allowed) is None
+
+
+@pytest.mark.parametrize("far", [1e308, -1e308])
+def test_finite_but_huge_coordinates_are_off_the_map_not_an_overflow(far):
+    """Found by tests/test_fuzz.py (make_plan with a start at 1e308 m): the cell index
+    overflowed to infinity and math.floor raised OverflowError out of the service."""
+    from drl_local_planner.planner import nearest_free_point
+
+    grid = np.zeros((20, 20), dtype=np.int8)
+    with pytest.raises(PlanningError, match=r"goal .* is outside the map"):
+        plan_path(grid, 0.05, (0.0, 0.0), (0.5, 0.5), (far, 0.5), 0.1)
+    with pytest.raises(PlanningError, match=r"start .* is outside the map"):
+        plan_path(grid, 0.05, (0.0, 0.0), (0.5, far), (0.5, 0.5), 0.1)
+    assert nearest_free_point(grid, 0.05, (0.0, 0.0), (far, 0.5), 0.1) is None

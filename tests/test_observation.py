@@ -230,6 +230,53 @@ def test_local_goal_short_path_gives_its_end():
     assert local_goal(np.array([[3.0, 4.0]]), (1.0, 1.0, 0.0), 2.0) == pytest.approx((2.0, 3.0))
 
 
+def _wall_and_u_path():
+    """A thin wall (cells x 5.5-5.6 m, y 4.0-5.8 m) right of the robot at (5.05, 5.05), and a
+    plan that goes up past its end and comes back down behind it."""
+    grid = empty_grid()
+    grid[40:58, 55] = 100
+    path = np.array([[5.05, 5.05], [5.05, 6.2], [6.0, 6.2], [6.0, 5.05]])
+    return grid, path
+
+
+@pytest.mark.parametrize("visible", [False, True])
+def test_visible_local_goal_is_pulled_back_to_the_last_point_in_sight(visible):
+    grid, path = _wall_and_u_path()
+    builder = ObservationBuilder(ObservationConfig(visible_local_goal=visible))
+    obs = builder.build(grid, 0.1, (0.0, 0.0), (5.05, 5.05, 0.0), path, (0.0, 0.0))
+    gx, gy = (float(v) for v in obs.vector[:2])
+    if not visible:
+        # 2 m of arc: 1.15 m up, 0.85 m right, i.e. (5.9, 6.2): the wall is in between.
+        assert (gx, gy) == pytest.approx((0.85, 1.15))
+        return
+    # Still on the path's top leg, past the wall's face (x 5.5), but short of where the line
+    # to it would cut the wall: it clears the wall's top end (5.5, 5.8) for goals up to
+    # x = 5.74; lines are sampled every half cell, so a sliver of a corner may be cut.
+    assert gy == pytest.approx(1.15)
+    assert 0.45 < gx < 0.72
+    y_at_wall_face = 5.05 + gy * 0.45 / gx
+    assert y_at_wall_face >= 5.8 - 0.02
+
+
+def test_visible_local_goal_keeps_a_goal_in_sight_and_a_wholly_hidden_path():
+    grid, path = _wall_and_u_path()
+    cfg = ObservationConfig(visible_local_goal=True)
+    # Facing the open side, the same path with nothing in the way: the arc's own goal.
+    open_grid = empty_grid()
+    obs = ObservationBuilder(cfg).build(open_grid, 0.1, (0, 0), (5.05, 5.05, 0.0), path, (0, 0))
+    assert tuple(obs.vector[:2]) == pytest.approx((0.85, 1.15))
+    # A path whose first point is already hidden behind the wall: no better goal exists,
+    # the arc's goal stays.
+    hidden = np.array([[6.0, 5.05], [7.0, 5.05]])
+    obs = ObservationBuilder(cfg).build(grid, 0.1, (0, 0), (5.05, 5.05, 0.0), hidden, (0, 0))
+    assert tuple(obs.vector[:2]) == pytest.approx((1.95, 0.0))
+
+
+def test_visible_local_goal_must_be_a_bool():
+    with pytest.raises(ObservationError, match="visible_local_goal"):
+        ObservationConfig(visible_local_goal="yes")
+
+
 # --------------------------------------------------------------------------- builder
 
 

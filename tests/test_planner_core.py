@@ -81,6 +81,39 @@ def test_greedy_action_becomes_the_command():
     assert decision.observation.maps.shape == (3, 60, 60)
 
 
+def test_turn_hysteresis_keeps_the_last_turn_among_near_best_actions():
+    left, right = ACTIONS.index_of(0.0, 0.9), ACTIONS.index_of(0.0, -0.9)
+    ahead_left = ACTIONS.index_of(0.4, 0.6)
+    policy = FixedQ(np.full(ACTIONS.n_actions, -50.0))
+    q = policy.q  # the values both planners read, set below
+    grid, res, origin = empty_grid()
+    path = straight_path((0.0, 0.0), (2.5, 0.0))
+    plain = D3QNPlanner(policy, ACTIONS, ObservationConfig())
+    sticky = D3QNPlanner(policy, ACTIONS, ObservationConfig(), turn_hysteresis=3.0)
+    inputs = PlannerInputs(grid, res, origin, (0.0, 0.0, 0.0), (0.0, 0.0), path, 10.0, FRESH)
+    chosen = {"plain": [], "sticky": []}
+    # Q values that flip between turning left and right by 1 (the stall's 2-cycle), with a
+    # moving action 2 below: argmax alternates; with a margin of 3 the first turn is kept.
+    for i in range(6):
+        q[:] = -50.0
+        q[left], q[right] = (-40.0, -41.0) if i % 2 == 0 else (-41.0, -40.0)
+        q[ahead_left] = -42.0
+        chosen["plain"].append(plain.decide(inputs).action)
+        chosen["sticky"].append(sticky.decide(inputs).action)
+    assert chosen["plain"] == [left, right] * 3
+    assert chosen["sticky"] == [left] * 6
+    # Outside the margin the best action wins whatever was turned before.
+    q[:] = -50.0
+    q[right] = -30.0
+    assert sticky.decide(inputs).action == right
+    # A new goal forgets the last turn.
+    sticky.reset((2.5, 0.0), path)
+    q[left], q[right] = -31.0, -30.0
+    assert sticky.decide(inputs).action == right
+    with pytest.raises(ValueError, match="turn_hysteresis"):
+        D3QNPlanner(policy, ACTIONS, ObservationConfig(), turn_hysteresis=-1.0)
+
+
 def test_obstacle_in_the_stop_zone_zeroes_full_speed():
     core = core_with(FixedQ(one_hot(ACTIONS.index_of(0.6, 0.0))))
     grid, res, origin = empty_grid()
@@ -368,3 +401,12 @@ def test_turn_to_yaw_is_proportional_bounded_and_never_stalls():
     assert turn_to_yaw(-2.0, 0.9) == pytest.approx(-0.9)
     assert turn_to_yaw(0.01, 0.9) == pytest.approx(0.2)
     assert turn_to_yaw(0.0, 0.9) == 0.0
+
+
+def test_the_node_runs_the_d3qn_with_its_turn_hysteresis():
+    from drl_local_planner.planner_config import ConfigError, PlannerNodeConfig, build_planner
+
+    assert build_planner(PlannerNodeConfig()).planner.turn_hysteresis == 3.0
+    assert build_planner(PlannerNodeConfig(turn_hysteresis=0.0)).planner.turn_hysteresis == 0.0
+    with pytest.raises(ConfigError, match="turn_hysteresis"):
+        PlannerNodeConfig(turn_hysteresis=-1.0)

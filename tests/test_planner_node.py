@@ -431,84 +431,6 @@ def test_shutdown_publishes_zero(planner):
     assert robot.cmds[-1].linear.x == 0.0 and robot.cmds[-1].angular.z == 0.0
 
 
-def test_random_messages_on_every_input_never_break_the_limits(planner, rospy_client):
-    """Hypothesis throws random grids, updates, odometry, maps and goals at the node."""
-    from geometry_msgs.msg import PoseStamped
-    from hypothesis import HealthCheck, given, settings
-    from hypothesis import strategies as st
-    from map_msgs.msg import OccupancyGridUpdate
-    from nav_msgs.msg import OccupancyGrid, Odometry
-
-    robot, client, process = _drive_goal(planner)
-    ns = robot.ns
-    pubs = {
-        "costmap": robot.costmap_pub,
-        "updates": rospy_client.Publisher(
-            f"{ns}/move_base/local_costmap/costmap_updates", OccupancyGridUpdate, queue_size=10
-        ),
-        "odom": robot.odom_pub,
-        "map": robot.map_pub,
-        "goal": rospy_client.Publisher(f"{ns}/move_base_simple/goal", PoseStamped, queue_size=10),
-    }
-    time.sleep(1.0)
-    floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
-    small = st.integers(min_value=0, max_value=70)
-
-    def grid(width, height, res, values, ox, frame):
-        msg = OccupancyGrid()
-        msg.header.frame_id = frame
-        msg.header.stamp = rospy_client.Time.now()
-        msg.info.width, msg.info.height, msg.info.resolution = width, height, res
-        msg.info.origin.position.x = ox
-        msg.info.origin.orientation.w = 1.0
-        msg.data = values
-        return msg
-
-    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
-    @given(
-        kind=st.sampled_from(sorted(pubs)),
-        width=small,
-        height=small,
-        res=floats,
-        values=st.lists(st.integers(min_value=-128, max_value=127), max_size=400),
-        number=floats,
-        frame=st.sampled_from(["odom", "map", "", "nowhere"]),
-    )
-    def throw(kind, width, height, res, values, number, frame):
-        if kind in ("costmap", "map"):
-            msg = grid(width, height, res, values, number, frame)
-        elif kind == "updates":
-            msg = OccupancyGridUpdate(x=width, y=height, width=width, height=height, data=values)
-            msg.header.frame_id = frame
-        elif kind == "odom":
-            msg = Odometry()
-            msg.header.stamp = rospy_client.Time.now()
-            msg.twist.twist.linear.x, msg.twist.twist.angular.z = number, -number
-        else:
-            msg = PoseStamped()
-            msg.header.frame_id = frame
-            msg.pose.position.x, msg.pose.position.y = number, 1.0
-            msg.pose.orientation.w = 1.0
-        pubs[kind].publish(msg)
-        time.sleep(0.02)
-
-    throw()
-    time.sleep(1.0)
-    assert process.alive(), process.log()
-    previous = None
-    for cmd in robot.cmds:
-        v, w = cmd.linear.x, cmd.angular.z
-        assert math.isfinite(v) and math.isfinite(w)
-        assert 0.0 <= v <= 0.6 + 1e-9 and abs(w) <= 0.9 + 1e-9
-        if previous is not None and (v, w) != (0.0, 0.0):
-            # Acceleration limit 3 m/s^2 over a 0.2 s period (stops may be immediate).
-            assert abs(v - previous[0]) <= 0.6 + 1e-9
-        previous = (v, w)
-    client.cancel_all_goals()
-    pubs["updates"].unregister()
-    pubs["goal"].unregister()
-
-
 @pytest.mark.parametrize("kind", ["dwa", "vfh", "ppo"])
 def test_the_node_hosts_every_planner_behind_the_same_action_server(ros_nodes, rospy_client, kind):
     """`_planner:=dwa|vfh|ppo`: the same action server, topics and safety layer; the scan
@@ -1044,3 +966,58 @@ def test_quiet_client_keeps_a_transition_that_comes_before_send_goal_returns(ros
     client.send_goal(MoveBaseGoal(), done_cb=lambda status, result: done.append(status))
     assert client.simple_state == SimpleGoalState.DONE
     assert done == [GoalStatus.ABORTED]
+
+
+def test_goals_and_cancels_stamped_in_the_future_do_not_lock_the_action_server(
+    ros_nodes, rospy_client
+):
+    """Found by tests/test_fuzz.py: actionlib orders goals by stamp, so one goal stamped in
+    the future made every later goal 'older than the current one' (cancelled at once), and
+    one cancel stamped in the future cancelled every goal until then. Such stamps are now
+    taken as 'now' when they arrive."""
+    from actionlib_msgs.msg import GoalID
+    from move_base_msgs.msg import MoveBaseActionGoal
+
+    robot, client, process = start_planner(ros_nodes, rospy_client)
+    ns = robot.ns
+    goal_pub = rospy_client.Publisher(f"{ns}/move_base/goal", MoveBaseActionGoal, queue_size=1)
+    cancel_pub = rospy_client.Publisher(f"{ns}/move_base/cancel", GoalID, queue_size=1)
+    future = rospy_client.Time.now() + rospy_client.Duration(1000.0)
+    try:
+        _wait_for(lambda: goal_pub.get_num_connections() > 0, 10.0, "goal link", process)
+        _wait_for(lambda: cancel_pub.get_num_connections() > 0, 10.0, "cancel link", process)
+        goal_pub.publish(_raw_goal(ns, "from-the-future", future, 5.0, 1.0))
+        time.sleep(0.5)
+        client.send_goal(_goal(4.0, 2.0))
+        _wait_for(lambda: client.get_state() == 1, 10.0, "the later goal ACTIVE", process)
+        cancel_pub.publish(GoalID(stamp=future, id=""))
+        _wait_for(lambda: client.get_state() in (2, 8), 10.0, "the goal cancelled", process)
+        client.send_goal(_goal(4.0, 2.0))
+        _wait_for(lambda: client.get_state() == 1, 10.0, "a goal after the cancel", process)
+        _wait_for(lambda: not _zero(robot.cmds[-1]), 10.0, "driving", process)
+        client.cancel_all_goals()
+    finally:
+        goal_pub.unregister()
+        cancel_pub.unregister()
+        robot.close()
+
+
+def test_a_frame_name_tf2_cannot_take_is_an_unknown_frame(ros_nodes, rospy_client):
+    """Found by tests/test_fuzz.py: a frame id with a NUL character made tf2 raise
+    ValueError, which escaped make_plan's handler (a traceback, no answer)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.srv import GetPlan
+
+    robot, client, process = start_planner(ros_nodes, rospy_client)
+    try:
+        rospy_client.wait_for_service(f"{robot.ns}/move_base/make_plan", timeout=10.0)
+        make_plan = rospy_client.ServiceProxy(f"{robot.ns}/move_base/make_plan", GetPlan)
+        goal = PoseStamped()
+        goal.header.frame_id = "od\x00om"
+        goal.pose.position.x, goal.pose.orientation.w = 2.0, 1.0
+        assert make_plan(start=PoseStamped(), goal=goal, tolerance=0.0).plan.poses == []
+        assert "is unknown" in process.log() and "Traceback" not in process.log()
+        state, text, status = _send_and_wait(client, _goal(2.0, 1.0, frame="od\x00om"))
+        assert state == status.ABORTED and "is unknown" in text, text
+    finally:
+        robot.close()

@@ -499,3 +499,22 @@ def test_shipped_checkpoints_load_on_both_backends(path):
     with torch.no_grad():
         expected = model(torch.from_numpy(maps), torch.from_numpy(vector)).numpy()
     assert np.abs(numpy_model.q_values(maps, vector) - expected).max() < 1e-3
+
+
+def test_bf16_policy_runs_a_bfloat16_copy_and_leaves_the_model_alone(tmp_path):
+    _save(tmp_path / "m.pt", scaled_model(seed=4))
+    fp32, *_ = QPolicy.from_checkpoint(tmp_path / "m.pt", backend="torch", num_threads=1)
+    bf16, *_ = QPolicy.from_checkpoint(tmp_path / "m.pt", backend="torch", num_threads=1, bf16=True)
+    assert bf16.optimized and bf16.bf16 and not fp32.bf16
+    assert bf16.model.fc1.weight.dtype == torch.float32  # the copy is bf16, not the model
+    maps, vector = random_inputs(20, seed=9)
+    same = 0
+    for k in range(20):
+        obs = Observation(maps=maps[k], vector=vector[k])
+        q16, q32 = bf16.q_values(obs), fp32.q_values(obs)
+        assert q16.dtype == np.float32 and q16.shape == (28,)
+        assert np.abs(q16 - q32).max() < 0.05 * np.abs(q32).max()
+        same += bf16.decide(obs) == fp32.decide(obs)
+    assert same >= 10  # near ties may go the other way; that is why it is opt-in
+    with pytest.raises(ValueError, match="bf16 needs the torch backend"):
+        QPolicy(scaled_model(), backend="numpy", bf16=True)

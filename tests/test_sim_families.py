@@ -363,3 +363,23 @@ def test_sim_node_family_parameter_and_reset_field(ros_nodes, rospy_client):
     finally:
         reset.close()
         assert process.alive(), process.log()
+
+
+def test_a_span_inverted_by_rounding_is_its_point_and_a_real_inversion_is_an_error():
+    """A wall across the way as thick as the room between start and goal (the passage
+    family's `min(passage_length, far - near - 2 clear)`) leaves its centre a span whose
+    bounds meet only on paper: this one, from a real draw, is inverted by one ulp, and numpy
+    raised "high - low < 0" on it, ending a training run."""
+    from box2d_sim.families import _uniform
+
+    near, far, clear = 2.4165090022879685, 9.63433050348921, 0.30000000000000004
+    thickness = far - near - 2.0 * clear
+    span = (near + clear + 0.5 * thickness, far - clear - 0.5 * thickness)
+    assert span[1] < span[0]
+    with pytest.raises(ValueError, match="high - low < 0"):
+        np.random.default_rng(0).uniform(*span)
+    assert _uniform(np.random.default_rng(0), span) == span[0]
+    draws = [_uniform(np.random.default_rng(1), (1.0, 2.0)) for _ in range(2)]
+    assert draws[0] == draws[1] == float(np.random.default_rng(1).uniform(1.0, 2.0))
+    with pytest.raises(ScenarioError, match=r"empty range \(2.0, 1.0\)"):
+        _uniform(np.random.default_rng(0), (2.0, 1.0))

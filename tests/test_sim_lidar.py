@@ -25,8 +25,12 @@ def test_beam_angles_follow_laserscan_convention():
     a = beam_angles(math.pi, 361)
     assert a[0] == pytest.approx(-math.pi / 2)
     assert a[-1] == pytest.approx(math.pi / 2)
-    assert a[180] == pytest.approx(0.0, abs=1e-12)
+    assert a[180] == pytest.approx(0.0, abs=1e-6)
     assert np.diff(a) == pytest.approx(np.full(360, math.pi / 360))
+    # Cast along the angles a LaserScan message carries (float32), so that whoever rebuilds
+    # the rays from the message gets the sim's rays to the bit.
+    assert float(np.float32(a[0])) == a[0]
+    assert a[1] - a[0] == float(np.float32(math.pi / 360))
 
 
 def test_wall_ahead_reads_distance_minus_offset():

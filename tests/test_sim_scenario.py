@@ -86,9 +86,22 @@ def test_sample_start_goal_in_a_loaded_world():
     "kwargs, message",
     [
         (
-            {"arena_size": 3.0, "num_static": 500, "max_attempts": 5, "max_goal_distance": 2.0},
-            r"cannot place 500 static obstacles of size 0\.2-0\.8 m in a 3 m arena "
+            {"arena_size": 1.5, "num_static": 10, "num_moving": 0, "max_attempts": 5},
+            r"cannot place 10 static obstacles of size 0\.2-0\.8 m in a 1\.5 m arena "
             r".* after 5 attempts",
+        ),
+        # Requests that would hold the simulator for minutes (or for ever) are refused at once.
+        ({"num_static": 2**31 - 1}, r"num_static 2147483647 is above the limit of 1000"),
+        ({"num_moving": 101}, r"num_moving 101 is above the limit of 100"),
+        ({"arena_size": 1e300}, r"arena_size 1e\+300 m is above the limit of 50 m"),
+        (
+            {"arena_size": 3.0, "num_static": 500},
+            r"500 static obstacles of size 0\.2-0\.8 m do not fit a 3 m arena .*at most 40",
+        ),
+        ({"arena_size": 5.0, "num_moving": 32}, r"32 people .* do not fit a 5 m arena .*most 31"),
+        (
+            {"arena_size": 5.0, "num_static": 100, "num_moving": 5},
+            r"cannot place 5 people of radius 0\.25 m .* on 5 layouts",
         ),
         ({"num_static": -1}, r"num_static must be >= 0"),
         ({"num_moving": -2}, r"num_moving must be >= 0"),

@@ -60,3 +60,26 @@ def test_config_errors_name_the_key():
         CurriculumConfig(stages=[{"min_goal_distance": 3.0, "max_goal_distance": 1.0}])
     with pytest.raises(CurriculumError, match="min_episodes >= window"):
         CurriculumConfig(window=10, min_episodes=5)
+
+
+def test_a_stage_may_mix_world_families_and_each_episode_draws_one():
+    import numpy as np
+
+    from training.envs import InProcessNavEnv, NavEnvConfig, episode_family
+
+    CurriculumConfig(stages=[{"family": ["clutter", "warehouse", "traps"]}])
+    for bad in (["clutter", "forest"], []):
+        with pytest.raises(CurriculumError, match="family"):
+            CurriculumConfig(stages=[{"family": bad}])
+    rng = np.random.default_rng(0)
+    draws = {episode_family(["clutter", "traps"], rng) for _ in range(50)}
+    assert draws == {"clutter", "traps"}
+    assert episode_family("warehouse", rng) == "warehouse"
+    assert episode_family(None, rng) is None
+    # Through the env: the world family of each episode comes from the mix.
+    env = InProcessNavEnv(NavEnvConfig())
+    env.set_curriculum({"num_static_obstacles": 4, "family": ["warehouse", "traps"]})
+    ids = [env.reset(seed=s)[1]["world_id"] for s in range(8)]
+    env.close()
+    families = {f for f in ("warehouse", "traps") if any(f"_{f}_" in i for i in ids)}
+    assert families == {"warehouse", "traps"}, ids

@@ -125,6 +125,51 @@ def test_update_loss_is_the_weighted_huber_of_the_td_error():
     assert out["td_abs_mean"] == pytest.approx(float(np.abs(td).mean()), rel=1e-5)
 
 
+def test_n_step_discounts_replace_gamma_per_sample():
+    torch.manual_seed(0)
+    agent = D3QNAgent(D3QNConfig(gamma=0.9, grad_clip=0.0), TinyQ)
+    batch = fake_batch()
+    discounts = np.array([0.9, 0.81, 0.729, 0.9], np.float32)
+    with torch.no_grad():
+        nq_on = agent.online(torch.as_tensor(batch.next_maps), torch.as_tensor(batch.next_vector))
+        nq_t = agent.target(torch.as_tensor(batch.next_maps), torch.as_tensor(batch.next_vector))
+        q = agent.online(torch.as_tensor(batch.maps), torch.as_tensor(batch.vector)).numpy()
+    next_value = nq_t.numpy()[np.arange(4), nq_on.numpy().argmax(1)]
+    target = batch.rewards + discounts * (~batch.terminated) * next_value
+    out = agent.update(batch._replace(discounts=discounts))
+    np.testing.assert_allclose(out["td_errors"], target - q[np.arange(4), batch.actions], rtol=1e-5)
+
+
+class MapsQ(torch.nn.Module):
+    """Q values that depend on the maps' scale."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fc = torch.nn.Linear(3 + 4, 3)
+
+    def forward(self, maps: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        return self.fc(torch.cat([maps.mean(dim=(2, 3)) * 10.0, vector], dim=1))
+
+
+def test_uint8_maps_are_scaled_where_the_learner_runs():
+    torch.manual_seed(0)
+    batch = fake_batch()
+    raw = batch._replace(
+        maps=np.rint(batch.maps * 255).astype(np.uint8),
+        next_maps=np.rint(batch.next_maps * 255).astype(np.uint8),
+    )
+    scaled = raw._replace(
+        maps=raw.maps / np.float32(255), next_maps=raw.next_maps / np.float32(255)
+    )
+    a, b = (D3QNAgent(D3QNConfig(grad_clip=0.0), MapsQ) for _ in range(2))
+    b.online.load_state_dict(a.online.state_dict())
+    b.target.load_state_dict(a.target.state_dict())
+    td_raw, td_scaled = a.update(raw)["td_errors"], b.update(scaled)["td_errors"]
+    np.testing.assert_allclose(td_raw, td_scaled, rtol=1e-5)
+    wrong = b.update(raw._replace(maps=raw.maps.astype(np.float32)))["td_errors"]
+    assert not np.allclose(wrong, td_scaled, rtol=1e-3)  # unscaled maps would show
+
+
 def test_target_sync_schedule():
     torch.manual_seed(0)
     agent = D3QNAgent(D3QNConfig(target_sync_every=3, lr=0.1), TinyQ)
@@ -163,3 +208,67 @@ def test_real_network_update_runs():
     )
     out = agent.update(batch)
     assert np.isfinite(out["loss"]) and out["td_errors"].shape == (2,)
+
+
+def test_multi_tensor_adam_updates_bit_for_bit_as_the_single_tensor_loop():
+    """The agent's Adam (foreach) against torch's CPU default, on the paper's network; and
+    a state loaded from a checkpoint that said foreach None keeps the multi-tensor step."""
+    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
+
+    rng = np.random.default_rng(0)
+    batches = [
+        fake_batch(4, seed)._replace(
+            maps=rng.random((4, 3, 60, 60), dtype=np.float32),
+            next_maps=rng.random((4, 3, 60, 60), dtype=np.float32),
+            actions=rng.integers(0, 28, 4),
+        )
+        for seed in range(3)
+    ]
+    agents = []
+    for foreach in (True, False):
+        torch.manual_seed(0)
+        agent = D3QNAgent(D3QNConfig(), lambda: DuelingQNetwork(ArchitectureConfig()))
+        if not foreach:
+            agent.optimizer = torch.optim.Adam(agent.online.parameters(), lr=agent.cfg.lr)
+        for batch in batches:
+            agent.update(batch)
+        agents.append(agent)
+    for name, value in agents[0].online.state_dict().items():
+        assert torch.equal(value, agents[1].online.state_dict()[name]), name
+    assert agents[0].optimizer.param_groups[0]["foreach"] is True
+    agents[0].load_state_dict(agents[1].state_dict())  # saved with foreach None
+    assert agents[0].optimizer.param_groups[0]["foreach"] is True
+
+
+def test_bf16_is_an_opt_in_switch_that_updates_and_acts():
+    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
+
+    assert D3QNConfig().bf16 is False
+    assert D3QNConfig.from_dict({"bf16": True}).bf16 is True
+    with pytest.raises(D3QNConfigError, match="bf16 must be true or false"):
+        D3QNConfig.from_dict({"bf16": "yes"})
+    agents = {}
+    for bf16 in (False, True):
+        torch.manual_seed(0)
+        agents[bf16] = D3QNAgent(
+            D3QNConfig(bf16=bf16), lambda: DuelingQNetwork(ArchitectureConfig())
+        )
+    assert agents[True].online.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    rng = np.random.default_rng(0)
+    maps = rng.random((8, 3, 60, 60), dtype=np.float32)
+    vector = rng.normal(size=(8, 4)).astype(np.float32)
+    q32, q16 = agents[False].q_values(maps, vector), agents[True].q_values(maps, vector)
+    assert q16.dtype == np.float32 and q16.shape == (8, 28)
+    # the same weights: bf16 keeps 8 bits of mantissa, so within a few % of the Q range
+    assert np.abs(q16 - q32).max() < 0.05 * np.abs(q32).max()
+    batch = fake_batch(8)._replace(
+        maps=maps, next_maps=maps[::-1].copy(), actions=rng.integers(0, 28, 8)
+    )
+    before = agents[True].online.fc1.weight.detach().clone()
+    out = agents[True].update(batch)
+    assert np.isfinite(out["loss"]) and out["td_errors"].dtype == np.float32
+    assert agents[True].online.fc1.weight.dtype == torch.float32  # fp32 master weights
+    assert not torch.equal(before, agents[True].online.fc1.weight)
+    assert agents[True].optimizer.param_groups[0]["fused"] is True  # this torch has it
+    agents[True].load_state_dict(agents[True].state_dict())
+    assert agents[True].update(batch)["td_errors"].shape == (8,)

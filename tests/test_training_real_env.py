@@ -206,3 +206,27 @@ def test_a_tiny_run_on_the_real_env_learns_to_reach_stage_one_goals(tmp_path):
     # instead of 12k gave 0.275-0.85 over three seeds.
     assert untrained <= 0.1
     assert trained >= 0.4
+
+
+def test_warm_start_from_an_exported_network_file(tmp_path):
+    """init_from may name a network file (the shipped model): its weights start the run."""
+    from drl_local_planner.local_planner import default_model_file
+    from training.trainer import TrainConfigError
+
+    shipped = default_model_file("d3qn")
+    no_updates = {**CONFIG["d3qn"], "learning_starts": 10**6}
+    settings = {**CONFIG, "total_steps": 8, "checkpoint_every": 8, "init_from": shipped,
+                "init_replay": False, "d3qn": no_updates}  # fmt: skip
+    run = train(TrainConfig.from_dict({**settings, "run_dir": str(tmp_path / "run")}),
+                progress=False)  # fmt: skip
+    model, _, _, metadata = load_checkpoint(shipped)
+    assert run.updates == 0
+    for name, value in model.state_dict().items():
+        assert torch.equal(run.agent.online.state_dict()[name], value), name
+        assert torch.equal(run.agent.target.state_dict()[name], value), name
+    # the exported network says what it started from, the shipped model's own record included
+    _, _, _, exported = load_checkpoint(tmp_path / "run" / "model_final_fp16.pt")
+    assert exported["warm_start"] == {"checkpoint": shipped, "metadata": metadata}
+    with pytest.raises(TrainConfigError, match="holds no replay"):
+        bad = {**settings, "init_replay": True, "run_dir": str(tmp_path / "bad")}
+        train(TrainConfig.from_dict(bad), progress=False)

@@ -9,7 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from training.replay import PrioritizedReplay, ReplayError, SumMinTree, replay_nbytes
+from training.replay import (
+    PrioritizedReplay,
+    ReplayError,
+    SumMinTree,
+    pack_steps,
+    replay_nbytes,
+)
 
 S = 6  # small maps keep these tests fast; the index arithmetic does not depend on the size
 
@@ -150,6 +156,91 @@ def test_a_wrong_obs_stream_is_an_error():
         replay.add(0, o1, 1, 0.0, o1, False, False)
     with pytest.raises(ReplayError, match="maps must be"):
         replay.add(0, {"maps": np.zeros((3, 4, 4)), "vector": np.zeros(4)}, 0, 0.0, o1, 0, 0)
+
+
+def test_extend_of_packed_steps_stores_what_add_stores():
+    rng = np.random.default_rng(7)
+    a = PrioritizedReplay(40, num_envs=2, map_size=S, seed=1)
+    b = PrioritizedReplay(40, num_envs=2, map_size=S, seed=1)
+    add = a.add
+
+    def add_to_both(e, obs, action, reward, nxt, term, trunc):
+        starts = [a.open_slot[e] < 0]
+        add(e, obs, action, reward, nxt, term, trunc)
+        one = lambda o: {k: np.asarray(v)[None] for k, v in o.items()}  # noqa: E731
+        steps = pack_steps(starts, one(obs), [action], [reward], one(nxt), [term], [trunc])
+        assert steps.actions.shape == (1, 1)
+        b.extend(e, steps.of_env(0))
+
+    a.add = add_to_both
+    w = StreamWriter(a, rng)
+    for _ in range(70):  # 20 slots per env: the segments wrap
+        w.step(int(rng.integers(2)), end_prob=0.25)
+    for k, v in a.state_dict().items():
+        np.testing.assert_array_equal(v, b.state_dict()[k], err_msg=k)
+
+
+def test_dropped_open_episodes_leave_no_half_episode_and_their_slots_are_reused():
+    replay = PrioritizedReplay(20, num_envs=2, map_size=S, seed=0)
+    w = StreamWriter(replay, np.random.default_rng(0))
+    w.step(0, end_prob=0.0)
+    w.step(0, end_prob=1.0)  # env 0: a finished episode of 2 transitions (slots 0-2)
+    for _ in range(3):
+        w.step(0, end_prob=0.0)  # ... and 3 of an open one (slots 3-6)
+    for _ in range(2):
+        w.step(1, end_prob=0.0)  # env 1: 2 transitions of an open one
+    assert replay.drop_open_episodes([0]) == 3
+    assert len(replay) == 4 and replay.open_slot[0] == -1 and replay.open_slot[1] >= 0
+    assert not replay.valid[3:7].any() and replay.tree.leaves()[3:7].sum() == 0.0
+    assert w.check_all() == 4
+    # continuing the dropped episode is refused; a new one is written over it
+    steps = pack_steps(
+        [False],
+        {"maps": np.zeros((1, 3, S, S)), "vector": np.zeros((1, 4))},
+        [0], [0.0],
+        {"maps": np.zeros((1, 3, S, S)), "vector": np.zeros((1, 4))},
+        [False], [False],
+    )  # fmt: skip
+    with pytest.raises(ReplayError, match="does not hold"):
+        replay.extend(0, steps.of_env(0))
+    w.episode[0], w.t[0] = 2, 0
+    w.hist[0] = w._start(0)
+    w.step(0, end_prob=0.0)
+    assert replay.valid[3] and replay.step_in_episode[3] == 0  # where the dropped one began
+    assert w.check_all() == 5
+    assert replay.drop_open_episodes([0, 1]) == 3 and len(replay) == 2
+
+
+def test_n_step_returns_by_hand():
+    replay = PrioritizedReplay(40, num_envs=1, map_size=S, seed=0)
+    f = {(ep, t): frame(0, ep, t) for ep in range(2) for t in range(5)}
+
+    def obs(ep, t):
+        stack = [f[ep, max(t - k, 0)] for k in (2, 1, 0)]
+        return {"maps": np.stack(stack), "vector": np.full(4, t, np.float32)}
+
+    # episode 0: rewards 1, 2, 4, 8, terminated at its end (slots 0-4); episode 1: 16, 32 so
+    # far, open (slots 5-7)
+    for t, r in enumerate([1.0, 2.0, 4.0, 8.0]):
+        replay.add(0, obs(0, t), t, r, obs(0, t + 1), t == 3, False)
+    for t, r in enumerate([16.0, 32.0]):
+        replay.add(0, obs(1, t), t, r, obs(1, t + 1), False, False)
+    idx = np.flatnonzero(replay.valid)
+    assert list(idx) == [0, 1, 2, 3, 5, 6]
+    one = replay.batch_at(idx)
+    assert one.discounts is None and list(one.rewards) == [1, 2, 4, 8, 16, 32]
+    b = replay.batch_at(idx, n_step=3, gamma=0.5)
+    np.testing.assert_array_equal(b.rewards, [1 + 1 + 1, 2 + 2 + 2, 4 + 4, 8, 16 + 16, 32])
+    np.testing.assert_array_equal(b.discounts, [0.125, 0.125, 0.25, 0.5, 0.25, 0.5])
+    assert list(b.terminated) == [False, True, True, True, False, False]
+    # the observation m steps on: t + 3, the final one, or the newest stored (open) one
+    for i, (ep, t) in enumerate([(0, 3), (0, 4), (0, 4), (0, 4), (1, 2), (1, 2)]):
+        np.testing.assert_array_equal(b.next_maps[i], obs(ep, t)["maps"])
+        np.testing.assert_array_equal(b.next_vector[i], obs(ep, t)["vector"])
+    np.testing.assert_array_equal(b.maps, one.maps)
+    raw = replay.batch_at(idx, n_step=3, gamma=0.5, uint8_maps=True)
+    assert raw.maps.dtype == np.uint8
+    np.testing.assert_array_equal(raw.next_maps.astype(np.float32) / np.float32(255), b.next_maps)
 
 
 def three_item_replay(alpha: float) -> PrioritizedReplay:

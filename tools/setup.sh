@@ -3,7 +3,8 @@
 #   1. apt: the ROS 1 (Noetic-era) packages Debian ships, Xvfb and rviz
 #   2. .venv from Debian's /usr/bin/python3 with --system-site-packages (so rospy imports)
 #   3. pinned pip dependencies from requirements.txt
-#   4. catkin_make of catkin_ws inside the venv (generates the box2d_sim services)
+#   4. catkin_make of catkin_ws inside the venv (generates the box2d_sim services and the
+#      dynamic_reconfigure modules of drl_local_planner/cfg)
 # Each stage leaves a stamp in .venv/.stamps so a second run only redoes what changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +18,7 @@ APT_PACKAGES=(
   python3-std-msgs python3-std-srvs python3-geometry-msgs python3-sensor-msgs
   python3-nav-msgs python3-visualization-msgs python3-map-msgs python3-move-base-msgs
   python3-rosgraph-msgs python3-rosbag
+  python3-dynamic-reconfigure libdynamic-reconfigure-config-init-mutex-dev
   catkin ros-message-generation ros-message-runtime python3-genpy python3-genmsg
   ros-std-msgs ros-geometry-msgs ros-sensor-msgs ros-nav-msgs ros-std-srvs
   python3-venv python3-dev xvfb rviz
@@ -52,9 +54,10 @@ fi
 site=$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
 printf '%s\n' "$ROOT/box2d_sim/src" "$ROOT/drl_local_planner/src" "$ROOT" > "$site/drl_nav_project.pth"
 
-# Rebuild the workspace when a package manifest, CMakeLists, msg or srv changed.
+# Rebuild the workspace when a package manifest, CMakeLists, msg, srv or cfg changed.
 build_hash=$(cat box2d_sim/package.xml box2d_sim/CMakeLists.txt drl_local_planner/package.xml \
-  drl_local_planner/CMakeLists.txt box2d_sim/srv/* box2d_sim/msg/* 2>/dev/null | sha256sum | cut -c1-16)
+  drl_local_planner/CMakeLists.txt box2d_sim/srv/* box2d_sim/msg/* drl_local_planner/cfg/* \
+  2>/dev/null | sha256sum | cut -c1-16)
 if [ ! -f "$STAMPS/catkin-$build_hash" ] || [ ! -f catkin_ws/devel/setup.bash ]; then
   echo "setup: catkin_make in catkin_ws"
   (

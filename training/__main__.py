@@ -1,5 +1,7 @@
-"""Command line: ``python -m training train CONFIG [--resume] [--total-steps N]``, and
-``python -m training ppo CONFIG [--total-steps N]`` (the PPO baseline, training.ppo).
+"""Command line: ``python -m training train CONFIG [--resume] [--total-steps N] [--set KEY=VALUE]
+[--time-limit S] [--ray-address ADDRESS]``, and ``python -m training ppo CONFIG [--total-steps
+N]`` (the PPO baseline, training.ppo). A training config with a ``ray:`` block trains on Ray
+(training.apex).
 
 Subcommands are argparse subparsers; add one with a ``_add_<name>(subparsers)`` function
 that sets ``func`` and list it in ``_COMMANDS``.
@@ -10,20 +12,55 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from typing import Callable, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+
+def _load_train_config(path: str, overrides: Sequence[str]) -> Any:
+    """TrainConfig from the YAML file with ``KEY=VALUE`` overrides (dotted keys, YAML values)
+    applied first, so they are checked like the file's own keys."""
+    import yaml
+
+    from training.trainer import TrainConfig, TrainConfigError
+
+    if not overrides:
+        return TrainConfig.from_yaml(path)
+    with open(path, encoding="utf-8") as f:
+        data = yaml.safe_load(f) or {}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise TrainConfigError(f"--set {item!r}: expected KEY=VALUE (e.g. ray.num_actors=2)")
+        *parents, last = key.split(".")
+        node: Dict[str, Any] = data
+        for part in parents:
+            if node.get(part) is None:
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, dict):
+                raise TrainConfigError(f"--set {key}: {part} is not a mapping")
+        node[last] = yaml.safe_load(value)
+    try:
+        return TrainConfig.from_dict(data)
+    except ValueError as exc:
+        raise TrainConfigError(f"{path} with --set: {exc}") from None
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from training.trainer import TrainConfig, train
+    from training.trainer import TrainConfigError, train
 
-    cfg = TrainConfig.from_yaml(args.config)
+    cfg = _load_train_config(args.config, args.set)
     if args.run_dir is not None:
         cfg.run_dir = args.run_dir
+    if args.ray_address is not None:
+        if cfg.ray is None:
+            raise TrainConfigError("--ray-address needs a ray: block in the config")
+        cfg.ray.address = args.ray_address
     if args.num_threads is not None:
         cfg.d3qn = dataclasses.replace(cfg.d3qn, num_threads=args.num_threads)  # re-validated
     # the record gets the command as typed, not this file's path
     command = ["python", "-m", "training", *args.argv]
-    result = train(cfg, resume=args.resume, total_steps=args.total_steps, command=command)
+    result = train(cfg, resume=args.resume, total_steps=args.total_steps, command=command,
+                   time_limit=args.time_limit)  # fmt: skip
     print(
         f"done: {result.step} steps, {result.updates} updates, {result.episodes} episodes, "
         f"stage {result.stage}; run folder {cfg.run_dir}"
@@ -37,6 +74,25 @@ def _add_train(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="go on from the run's last checkpoint")
     p.add_argument("--total-steps", type=int, default=None, help="override total_steps")
     p.add_argument("--run-dir", default=None, help="override run_dir")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (dotted, YAML value; repeatable), e.g. ray.num_actors=2",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="stop after this long in the training loop, checkpointed (resume goes on)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="Ray cluster to train on (auto, ray://HOST:PORT): overrides ray.address",
+    )
     p.add_argument(
         "--num-threads",
         type=int,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field, fields
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Union
 
 from box2d_sim.config import ConfigError, check, load_dataclass
 from box2d_sim.scenario import FAMILIES
@@ -60,8 +60,9 @@ class CurriculumStage:
     """[m]"""
     arena_size: Optional[float] = None
     """Side of the square arena [m]."""
-    family: Optional[str] = None
-    """World family of the scenario generator (box2d_sim.scenario.FAMILIES)."""
+    family: Optional[Union[str, List[str]]] = None
+    """World family of the scenario generator (box2d_sim.scenario.FAMILIES), or a list of
+    them: each episode draws one (a family mix)."""
 
     def __post_init__(self) -> None:
         for name in ("num_static_obstacles", "num_moving_obstacles"):
@@ -72,10 +73,12 @@ class CurriculumStage:
             "arena_size",
             f"must be > 0, got {self.arena_size}",
         )
+        families = self.family if isinstance(self.family, list) else [self.family]
         check(
-            self.family is None or self.family in FAMILIES,
+            bool(families) and all(f is None or f in FAMILIES for f in families),
             "family",
-            f"must be one of {', '.join(FAMILIES)}, got {self.family!r}",
+            f"must be one of {', '.join(FAMILIES)} or a non-empty list of them, "
+            f"got {self.family!r}",
         )
         lo, hi = self.min_goal_distance, self.max_goal_distance
         check(

@@ -9,13 +9,20 @@ replay in :mod:`training.replay`, the loop in :mod:`training.trainer`.
 Termination vs truncation (Gymnasium): ``terminated`` (arrival, collision) ends the return,
 so the target is ``r``; ``truncated`` (step limit) does not: the target is still
 ``r + gamma * Q(s', .)`` since the robot could have gone on.
+
+n-step (``n_step`` > 1): the replay forms the return of up to n rewards and the observation
+that many steps on (training.replay), and the target discounts it by ``gamma ** m`` of each
+sample instead of ``gamma``.
+
+Device: the agent's networks live on ``device`` (the CPU by default; training.apex puts its
+learner on CUDA when there is one); arrays go in and come out as numpy on the CPU.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable, Dict, Mapping, Optional
+from typing import Any, Callable, Dict, Mapping, Optional, Union
 
 import numpy as np
 import torch
@@ -27,9 +34,13 @@ __all__ = [
     "D3QNAgent",
     "D3QNConfig",
     "D3QNConfigError",
+    "adam",
     "beta_at",
+    "bf16_layout",
     "double_dqn_target",
     "epsilon_at",
+    "epsilon_greedy",
+    "forward_q",
     "max_target",
 ]
 
@@ -80,10 +91,21 @@ class D3QNConfig:
     """Huber loss threshold (smooth L1)."""
     num_threads: int = 2
     """torch.set_num_threads for training (process-wide)."""
+    n_step: int = 1
+    """Steps of reward in each target (1: the one-step target; Ape-X uses 3)."""
+    mirror: float = 0.0
+    """Fraction of each minibatch mirrored left-right before the update (training.mirror:
+    maps flipped, goal y and w negated, action (v, w) -> (v, -w)); 0 turns it off."""
+    bf16: bool = False
+    """Opt-in: the networks' forward passes (update and acting) under bfloat16 autocast, the
+    nets and their map inputs in channels_last. Faster on CPUs with bf16 matrix instructions
+    (AVX512-BF16, AMX), but the Q values move by ~1% and a near tie can pick another action:
+    off by default, so runs stay bit for bit what they were."""
 
     def __post_init__(self) -> None:
         positive_int = ("batch_size", "replay_capacity", "train_every", "target_sync_every")
-        for name in (*positive_int, "epsilon_decay_steps", "per_beta_steps", "num_threads"):
+        positive_int += ("epsilon_decay_steps", "per_beta_steps", "num_threads", "n_step")
+        for name in positive_int:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise D3QNConfigError(f"d3qn {name} must be a positive integer, got {value!r}")
@@ -93,8 +115,11 @@ class D3QNConfig:
             )
         if self.learning_starts < 0:
             raise D3QNConfigError(f"d3qn learning_starts must be >= 0, got {self.learning_starts}")
-        if not isinstance(self.double, bool):
-            raise D3QNConfigError(f"d3qn double must be true or false, got {self.double!r}")
+        for name in ("double", "bf16"):
+            if not isinstance(getattr(self, name), bool):
+                raise D3QNConfigError(
+                    f"d3qn {name} must be true or false, got {getattr(self, name)!r}"
+                )
         ranges = {
             "lr": (0.0, math.inf, False),
             "gamma": (0.0, 1.0, True),
@@ -104,6 +129,7 @@ class D3QNConfig:
             "per_beta_start": (0.0, 1.0, True),
             "per_eps": (0.0, math.inf, False),
             "grad_clip": (0.0, math.inf, True),
+            "mirror": (0.0, 1.0, True),
             "huber_delta": (0.0, math.inf, False),
         }
         for name, (lo, hi, closed) in ranges.items():
@@ -131,12 +157,16 @@ class D3QNConfig:
 # --------------------------------------------------------------------------- pure pieces
 
 
+Discount = Union[float, torch.Tensor]
+"""gamma, or (B,) per-sample discounts ``gamma ** m`` of n-step samples."""
+
+
 def double_dqn_target(
     rewards: torch.Tensor,
     terminated: torch.Tensor,
     next_q_online: torch.Tensor,
     next_q_target: torch.Tensor,
-    gamma: float,
+    gamma: Discount,
 ) -> torch.Tensor:
     """``r + gamma * (1 - terminated) * Q_target(s', argmax_a Q_online(s', a))`` (van Hasselt).
 
@@ -151,7 +181,7 @@ def max_target(
     rewards: torch.Tensor,
     terminated: torch.Tensor,
     next_q_target: torch.Tensor,
-    gamma: float,
+    gamma: Discount,
 ) -> torch.Tensor:
     """Plain DQN: ``r + gamma * (1 - terminated) * max_a Q_target(s', a)``."""
     next_value = next_q_target.max(dim=1).values
@@ -170,6 +200,34 @@ def beta_at(step: int, cfg: D3QNConfig) -> float:
     return cfg.per_beta_start + frac * (1.0 - cfg.per_beta_start)
 
 
+def forward_q(network: nn.Module, maps: Any, vector: Any, bf16: bool = False) -> torch.Tensor:
+    """``network(maps, vector)`` as float32 Q values; with ``bf16``, under bfloat16 autocast
+    with the maps in channels_last (the layout the bf16 convolutions run fastest in)."""
+    if not bf16:
+        return network(maps, vector)
+    maps = maps.contiguous(memory_format=torch.channels_last)
+    with torch.autocast(maps.device.type, dtype=torch.bfloat16):
+        return network(maps, vector).float()
+
+
+def bf16_layout(network: nn.Module, bf16: bool) -> nn.Module:
+    """The network in channels_last when ``bf16`` (see :func:`forward_q`); as it is if not."""
+    return network.to(memory_format=torch.channels_last) if bf16 else network
+
+
+def adam(params: list, cfg: D3QNConfig) -> torch.optim.Adam:
+    """The learner's Adam. fp32: the multi-tensor step (``foreach``), bit for bit the
+    single-tensor loop torch picks on a CPU by default, in a quarter of its time. With
+    ``bf16`` (whose numbers differ anyway): the fused step, ~8% of such an update faster
+    again, where this torch has it."""
+    if cfg.bf16:
+        try:
+            return torch.optim.Adam(params, lr=cfg.lr, fused=True)
+        except (RuntimeError, TypeError, ValueError):
+            pass  # no fused Adam for this device or torch: the multi-tensor one
+    return torch.optim.Adam(params, lr=cfg.lr, foreach=True)
+
+
 def default_network() -> nn.Module:
     """The paper's network (drl_local_planner.qnetwork.DuelingQNetwork, 28 actions)."""
     from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
@@ -180,45 +238,71 @@ def default_network() -> nn.Module:
 # --------------------------------------------------------------------------- agent
 
 
-def batch_tensors(batch: Batch) -> Dict[str, torch.Tensor]:
-    """A replay minibatch as torch tensors (float maps/vectors, int64 actions, bool flags)."""
-    return {
-        "maps": torch.as_tensor(batch.maps),
-        "vector": torch.as_tensor(batch.vector),
-        "next_maps": torch.as_tensor(batch.next_maps),
-        "next_vector": torch.as_tensor(batch.next_vector),
-        "actions": torch.as_tensor(batch.actions, dtype=torch.int64),
-        "rewards": torch.as_tensor(batch.rewards, dtype=torch.float32),
-        "terminated": torch.as_tensor(batch.terminated, dtype=torch.bool),
-        "weights": torch.as_tensor(batch.weights, dtype=torch.float32),
+def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """Actions (n,) from Q values (n, actions): random with probability epsilon, else the
+    argmax. Draws the same random numbers whatever epsilon is."""
+    n = q.shape[0]
+    explore = rng.random(n) < epsilon
+    random_actions = rng.integers(0, q.shape[1], size=n)
+    return np.where(explore, random_actions, q.argmax(axis=1)).astype(np.int64)
+
+
+def batch_tensors(batch: Batch, device: Optional[torch.device] = None) -> Dict[str, torch.Tensor]:
+    """A replay minibatch as torch tensors on ``device`` (float maps/vectors, int64 actions,
+    bool flags); uint8 maps (``uint8_maps``) are scaled to [0, 1] there."""
+
+    def maps(array: np.ndarray) -> torch.Tensor:
+        tensor = torch.as_tensor(array, device=device)
+        return tensor.float() / 255.0 if tensor.dtype == torch.uint8 else tensor
+
+    tensors = {
+        "maps": maps(batch.maps),
+        "vector": torch.as_tensor(batch.vector, device=device),
+        "next_maps": maps(batch.next_maps),
+        "next_vector": torch.as_tensor(batch.next_vector, device=device),
+        "actions": torch.as_tensor(batch.actions, dtype=torch.int64, device=device),
+        "rewards": torch.as_tensor(batch.rewards, dtype=torch.float32, device=device),
+        "terminated": torch.as_tensor(batch.terminated, dtype=torch.bool, device=device),
+        "weights": torch.as_tensor(batch.weights, dtype=torch.float32, device=device),
     }
+    if batch.discounts is not None:
+        tensors["discounts"] = torch.as_tensor(batch.discounts, dtype=torch.float32, device=device)
+    return tensors
 
 
 class D3QNAgent:
     """Online and target nets, Adam, and the PER-weighted Huber update.
 
     ``network_factory()`` builds any ``nn.Module`` with ``forward(maps, vector) -> Q (B, n)``;
-    called twice (online, target), so seed torch before constructing the agent.
+    called twice (online, target), so seed torch before constructing the agent. Both nets
+    are moved to ``device``.
     """
 
     def __init__(
         self,
         cfg: D3QNConfig,
         network_factory: Callable[[], nn.Module] = default_network,
+        device: Union[str, torch.device] = "cpu",
     ) -> None:
         self.cfg = cfg
-        self.online = network_factory()
-        self.target = network_factory()
+        self.device = torch.device(device)
+        self.online = bf16_layout(network_factory().to(self.device), cfg.bf16)
+        self.target = bf16_layout(network_factory().to(self.device), cfg.bf16)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
         self.target.eval()
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        self.optimizer = adam(list(self.online.parameters()), cfg)
         self.updates = 0
 
     @torch.no_grad()
     def q_values(self, maps: np.ndarray, vector: np.ndarray) -> np.ndarray:
-        q = self.online(torch.as_tensor(maps), torch.as_tensor(vector))
-        return q.numpy()
+        q = forward_q(
+            self.online,
+            torch.as_tensor(maps, device=self.device),
+            torch.as_tensor(vector, device=self.device),
+            self.cfg.bf16,
+        )
+        return q.cpu().numpy()
 
     def act(
         self, obs: Mapping[str, np.ndarray], epsilon: float, rng: np.random.Generator
@@ -230,31 +314,27 @@ class D3QNAgent:
         """
         maps = np.asarray(obs["maps"], dtype=np.float32)
         vector = np.asarray(obs["vector"], dtype=np.float32)
-        q = self.q_values(maps, vector)
-        n = q.shape[0]
-        explore = rng.random(n) < epsilon
-        random_actions = rng.integers(0, q.shape[1], size=n)
-        return np.where(explore, random_actions, q.argmax(axis=1)).astype(np.int64)
+        return epsilon_greedy(self.q_values(maps, vector), epsilon, rng)
 
     def update(self, batch: Batch) -> Dict[str, Any]:
         """One gradient step; returns loss, mean_q, td_abs_mean and td_errors (B,) for PER."""
         cfg = self.cfg
-        t = batch_tensors(batch)
+        t = batch_tensors(batch, self.device)
         maps, vector, actions, weights = t["maps"], t["vector"], t["actions"], t["weights"]
         next_maps, next_vector = t["next_maps"], t["next_vector"]
         rewards, terminated = t["rewards"], t["terminated"]
+        gamma = t.get("discounts", cfg.gamma)
 
+        bf16 = cfg.bf16
         with torch.no_grad():
-            next_q_target = self.target(next_maps, next_vector)
+            next_q_target = forward_q(self.target, next_maps, next_vector, bf16)
             if cfg.double:
-                next_q_online = self.online(next_maps, next_vector)
-                target = double_dqn_target(
-                    rewards, terminated, next_q_online, next_q_target, cfg.gamma
-                )
+                next_q_online = forward_q(self.online, next_maps, next_vector, bf16)
+                target = double_dqn_target(rewards, terminated, next_q_online, next_q_target, gamma)
             else:
-                target = max_target(rewards, terminated, next_q_target, cfg.gamma)
+                target = max_target(rewards, terminated, next_q_target, gamma)
 
-        q = self.online(maps, vector).gather(1, actions[:, None]).squeeze(1)
+        q = forward_q(self.online, maps, vector, bf16).gather(1, actions[:, None]).squeeze(1)
         td = target - q
         per_sample = nn.functional.huber_loss(q, target, reduction="none", delta=cfg.huber_delta)
         loss = (weights * per_sample).mean()
@@ -265,7 +345,7 @@ class D3QNAgent:
         self.optimizer.step()
         self.updates += 1
 
-        td_np = td.detach().numpy()
+        td_np = td.detach().cpu().numpy()
         return {
             "loss": float(loss.detach()),
             "mean_q": float(q.detach().mean()),
@@ -295,4 +375,7 @@ class D3QNAgent:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:
+            if not group.get("fused"):
+                group["foreach"] = True  # a checkpoint from before it was set says None
         self.updates = int(state["updates"])

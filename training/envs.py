@@ -158,6 +158,14 @@ def task_options(options: Optional[Dict[str, Any]]) -> Dict[str, Any]:
     return task
 
 
+def episode_family(family: Any, rng: np.random.Generator) -> Optional[str]:
+    """The world family of one episode: a stage's ``family`` as it is, or one draw from a
+    list of families (a family mix), so that every env of a vector env sees the whole mix."""
+    if isinstance(family, (list, tuple)):
+        return str(family[int(rng.integers(len(family)))])
+    return family
+
+
 def global_path(static_grid, resolution, origin, start_xy, goal_xy, robot_radius) -> np.ndarray:
     """The episode's plan: A* on the static raster, a straight line if A* finds none."""
     try:
@@ -246,6 +254,7 @@ class InProcessNavEnv(NavEnvBase):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(0, 2**31 - 1))
         params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        params["family"] = episode_family(params.get("family"), self.np_random)
         task = task_options(options)
         episode = self.sim.reset(
             seed=episode_seed,

@@ -11,7 +11,8 @@ Tasks:
 - the generated test sets (`--sets static,moving`; seeds `--seed` .. `--seed + --episodes - 1`):
   `static`: 12 static obstacles, goals 2-6 m away (the paper's count is 10 worlds x 12
   obstacles x 200 tasks; here every task is its own world, so 2000 seeds match it); `moving`:
-  the same with 4 people walking among them;
+  the same with 4 people walking among them; `paper`: the paper's Table 2 protocol, 12 static
+  obstacles and goals 2-3 m away;
 - the world-family sets (box2d_sim.scenario.FAMILIES, goals 2-6 m): `posts` (dense thin posts
   and table legs), `office` (corridors, doors, rooms), `warehouse` (racks, aisles, pallets),
   `traps` (U-traps and narrow passages across the way), each also as `<family>_moving` with
@@ -43,6 +44,7 @@ Needs the catkin workspace sourced for `ros` (`source catkin_ws/devel/setup.bash
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import json
 import math
@@ -75,6 +77,10 @@ TEST_SEED = 1_000_000
 """First test seed: never used for training, validation or selection (see the docstring)."""
 HELD_OUT_FAMILIES = ("posts", "office")
 """World families never used for training, validation or selection (see the docstring)."""
+STALL_WINDOW = 50
+"""Cycles at the end of a failed task over which a stall is measured."""
+STALL_DISTANCE = 0.1
+"""[m] A failed task whose robot moved less than this over STALL_WINDOW cycles stalled."""
 REFERENCE_SPEED = 2.0
 """m/s in the time-normalised score's OT = ref_length / REFERENCE_SPEED (BARN's constant)."""
 
@@ -90,6 +96,15 @@ TEST_SETS = {
         "num_moving_obstacles": 4,
         "min_goal_distance": 2.0,
         "max_goal_distance": 6.0,
+    },
+    # The paper's Table 2 protocol: 12 obstacles, goals 2-3 m away (the paper's local goals
+    # lie 2-3 m along the global path; here the straight-line distance, as the generator
+    # draws it).
+    "paper": {
+        "num_static_obstacles": 12,
+        "num_moving_obstacles": 0,
+        "min_goal_distance": 2.0,
+        "max_goal_distance": 3.0,
     },
     # One set per world family, without and with people; posts and office are held out of
     # training (module docstring).
@@ -271,6 +286,7 @@ def run_task(
     safety: bool = True,
     snap_to_actions: bool = False,
     record: Optional[Any] = None,
+    trace: Optional[List[Tuple[float, float, float]]] = None,
 ) -> Dict[str, Any]:
     """One task through the deployed decision path; the per-task record.
 
@@ -285,7 +301,8 @@ def run_task(
     For demonstrations (``training.demonstrations``): ``snap_to_actions`` executes the
     nearest action of the env's action table instead of the command (so the states are those
     a discrete policy meets), and ``record(obs, action, reward, next_obs, terminated,
-    truncated)`` receives every transition of the env's own observations.
+    truncated)`` receives every transition of the env's own observations. ``trace`` gets
+    the robot's pose (x, y, yaw) at the start and after every control period (figures).
     """
     node = node or PlannerNodeConfig()
     options = {"task": {"start": task.start, "goal": task.goal, "max_steps": task.max_steps}}
@@ -301,6 +318,9 @@ def run_task(
     total, ws, stops, length = 0.0, [], 0, 0.0
     outcome, stationary_collision, reason = "", False, ""
     pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
+    recent = collections.deque([pose], maxlen=STALL_WINDOW + 1)  # poses of the last cycles
+    if trace is not None:
+        trace.append(tuple(float(x) for x in inputs.robot_pose))
     while True:
         xy, yaw = inputs.robot_pose[:2], inputs.robot_pose[2]
         status = recovery.gate(monitor.update(inputs.now, xy, yaw), monitor, inputs.now, xy)
@@ -346,6 +366,9 @@ def run_task(
         new_pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
         length += float(np.hypot(*(new_pose - pose)))
         pose = new_pose
+        recent.append(pose)
+        if trace is not None:
+            trace.append(tuple(float(x) for x in inputs.robot_pose))
         if terminated or truncated:
             outcome = "collision" if info["collision"] else "arrived" if info["arrived"] else ""
             outcome = outcome or "timeout"
@@ -355,6 +378,8 @@ def run_task(
         if replan.due(inputs.now):
             env.replan()
     sim_time = inputs.now - start_time
+    moved_at_end = float(np.hypot(*(recent[-1] - recent[0])))
+    stalled = outcome in ("timeout", "aborted") and moved_at_end < STALL_DISTANCE
     return {
         "task": task.name,
         "seed": task.seed,
@@ -363,6 +388,7 @@ def run_task(
         "collision": outcome == "collision",
         "timeout": outcome == "timeout",
         "aborted": outcome == "aborted",
+        "stalled": stalled,
         "stationary_collision": stationary_collision,
         "steps": len(ws),
         "sim_time": round(sim_time, 6),
@@ -402,6 +428,9 @@ class Metrics:
     """Collisions in which the robot stood still (|v| < 0.05 m/s): a person walked into it."""
     safety_stops: float = 0.0
     """Mean zeroed cycles per task."""
+    stall_rate: float = 0.0
+    """Tasks ended without arriving (timeout, aborted) in which the robot moved less than
+    STALL_DISTANCE over its last STALL_WINDOW cycles."""
     score: Optional[float] = None
     """Mean time-normalised score, over the tasks that have a reference length."""
     noise_std: float = 0.0
@@ -442,6 +471,7 @@ def summarize(
         if all("stationary_collision" in r for r in records)
         else 0.0,
         safety_stops=float(np.mean([r.get("safety_stops", 0) for r in records])),
+        stall_rate=rate("stalled") if all("stalled" in r for r in records) else 0.0,
         score=float(np.mean(scores)) if scores else None,
         noise_std=noise_std,
         transport=transport,
@@ -451,8 +481,8 @@ def summarize(
 
 HEADER = (
     f"{'method':<18}{'set':<16}{'noise':>6}{'N':>6}{'E_r':>9}{'success':>9}"
-    f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'still':>7}{'t/out':>7}{'abort':>7}{'stops':>7}"
-    f"{'score':>7}"
+    f"{'reach':>7}{'|dw|':>7}{'coll':>7}{'still':>7}{'t/out':>7}{'abort':>7}{'stall':>7}"
+    f"{'stops':>7}{'score':>7}"
 )
 
 _TRANSPORT_TITLES = {
@@ -477,7 +507,8 @@ def format_row(m: Metrics) -> str:
         f"{m.method + ' ':<18}{m.test_set + ' ':<16}{m.noise_std:>6.2f}{m.episodes:>6d}"
         f"{m.expected_return:>9.1f}{m.success_rate:>9.3f}{m.reach_steps:>7.1f}"
         f"{m.mean_abs_delta_w:>7.3f}{m.collision_rate:>7.3f}{m.stationary_collision_rate:>7.3f}"
-        f"{m.timeout_rate:>7.3f}{m.aborted_rate:>7.3f}{m.safety_stops:>7.1f}{score:>7}"
+        f"{m.timeout_rate:>7.3f}{m.aborted_rate:>7.3f}{m.stall_rate:>7.3f}{m.safety_stops:>7.1f}"
+        f"{score:>7}"
     )
 
 
@@ -611,7 +642,9 @@ def network_planner(batch_q, obs_cfg=None, node: Optional[PlannerNodeConfig] = N
     from drl_local_planner.safety import SafetyLayer
 
     node = node or PlannerNodeConfig()
-    planner = D3QNPlanner(_BatchedQ(batch_q), ActionTable(), obs_cfg)
+    planner = D3QNPlanner(
+        _BatchedQ(batch_q), ActionTable(), obs_cfg, turn_hysteresis=node.turn_hysteresis
+    )
     return SafeLocalPlanner(planner, SafetyLayer(safety_config(node)))
 
 
@@ -793,6 +826,21 @@ def main(argv: Optional[List[str]] = None) -> int:
         help="ABLATION: score the planners' own commands, without the safety layer",
     )
     parser.add_argument(
+        "--visible-local-goal",
+        action="store_true",
+        help="ABLATION: the D3QN's local goal is the last point of the plan it can see "
+        "(ObservationConfig.visible_local_goal), whatever its checkpoint was trained with",
+    )
+    parser.add_argument(
+        "--turn-hysteresis",
+        type=float,
+        default=None,
+        metavar="Q",
+        help="ABLATION: the D3QN keeps the last turn rate among actions within Q of the best "
+        "(planner_node's ~turn_hysteresis, default "
+        f"{PlannerNodeConfig().turn_hysteresis:g}; 0 = plain argmax)",
+    )
+    parser.add_argument(
         "--transport",
         default="inprocess",
         choices=TRANSPORTS,
@@ -848,6 +896,18 @@ def main(argv: Optional[List[str]] = None) -> int:
         planners = build_planners(args.models, names, kinds, args.ppo_model, args.backend)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.turn_hysteresis is not None and not args.turn_hysteresis >= 0:
+        parser.error("--turn-hysteresis must be >= 0")
+    if args.visible_local_goal or args.turn_hysteresis is not None:
+        from drl_local_planner.d3qn_planner import D3QNPlanner
+
+        for planner in planners.values():
+            if not isinstance(planner.planner, D3QNPlanner):
+                continue
+            if args.visible_local_goal:
+                planner.planner.change_observation(visible_local_goal=True)
+            if args.turn_hysteresis is not None:
+                planner.planner.turn_hysteresis = args.turn_hysteresis
     noise = [float(x) for x in args.noise.split(",")]
     safety = not args.no_safety
     code = git_commit()  # at the start: the code that ran, whatever changes during the run

@@ -17,6 +17,18 @@ transitions whose history needed it are made unsampleable (priority 0).
 
 Frames come back as ``q / 255``: within 1/510 of the env's values (costmap values k/100).
 
+Two ways in: :meth:`PrioritizedReplay.add` takes observations as the env gives them;
+:meth:`PrioritizedReplay.extend` takes :class:`Steps`, transitions already reduced to what a
+slot holds (:func:`pack_steps`: the newest frame quantized), which is what actor processes
+send (training.apex). :meth:`PrioritizedReplay.drop_open_episodes` forgets an episode that
+will never be finished (its actor died): its slots become unsampleable and are written over
+next, so no half episode stays behind.
+
+n-step targets (``n_step`` of :meth:`PrioritizedReplay.sample`) are formed at sample time
+from the stored 1-step stream: the return of up to ``n`` rewards of the same episode, cut at
+its end or at the newest stored step, and the observation that many steps on; the batch
+carries the discount ``gamma ** m`` of each sample (``m`` <= n steps taken).
+
 Memory: per slot ``S*S`` bytes of frame + 16 (vector) + 4 (action) + 4 (reward) + 2 (flags)
 + 4 (step) + 1 (valid) + 16 (two trees, float64, leaves; up to 2x for the power of two).
 For 2e5 slots of 60x60: 0.72 GB frames + ~0.01 GB rest (:func:`replay_nbytes`). The
@@ -27,13 +39,22 @@ from __future__ import annotations
 
 import ast
 import os
-from typing import Any, Dict, Mapping, NamedTuple, Optional, Union
+from typing import Any, Dict, Iterable, List, Mapping, NamedTuple, Optional, Union
 
 import numpy as np
 
 from drl_local_planner.fileio import atomic_open
 
-__all__ = ["Batch", "PrioritizedReplay", "ReplayError", "SumMinTree", "replay_nbytes"]
+__all__ = [
+    "Batch",
+    "PrioritizedReplay",
+    "ReplayError",
+    "Steps",
+    "SumMinTree",
+    "pack_steps",
+    "quantize",
+    "replay_nbytes",
+]
 
 
 class ReplayError(ValueError):
@@ -41,7 +62,8 @@ class ReplayError(ValueError):
 
 
 class Batch(NamedTuple):
-    """One sampled minibatch; maps float32 in [0, 1], oldest frame first."""
+    """One sampled minibatch; maps float32 in [0, 1] (or uint8, ``uint8_maps``), oldest
+    frame first."""
 
     maps: np.ndarray  # (B, H, S, S) float32
     vector: np.ndarray  # (B, V) float32
@@ -53,6 +75,78 @@ class Batch(NamedTuple):
     truncated: np.ndarray  # (B,) bool: still bootstraps from next_obs
     weights: np.ndarray  # (B,) float32 importance-sampling weights, max 1 over the buffer
     indices: np.ndarray  # (B,) int64 slot indices for update_priorities
+    discounts: Optional[np.ndarray] = None
+    """(B,) float32 ``gamma ** m`` of n-step samples (``rewards`` then holds the discounted
+    sum of m rewards and ``next_*`` the observation m steps on); None for 1-step batches,
+    whose discount is the learner's gamma."""
+
+
+def quantize(maps: np.ndarray) -> np.ndarray:
+    """Map values in [0, 1] as a slot stores them: uint8 ``round(value * 255)``."""
+    return np.rint(np.clip(maps, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+class Steps(NamedTuple):
+    """Transitions reduced to what the replay keeps of them (:meth:`PrioritizedReplay.extend`).
+
+    Leading axes ``(T,)`` for T consecutive transitions of one env, or ``(T, M)`` for T
+    vector steps of M envs (:meth:`of_env` picks one env). Frames are the newest map of an
+    observation, quantized (:func:`quantize`).
+    """
+
+    starts: np.ndarray  # bool: obs is the first observation of its episode
+    frames: np.ndarray  # uint8 (..., S, S): newest frame of obs
+    vectors: np.ndarray  # float32 (..., V): vector of obs
+    actions: np.ndarray  # int64
+    rewards: np.ndarray  # float32
+    next_frames: np.ndarray  # uint8 (..., S, S): newest frame of the true next obs
+    next_vectors: np.ndarray  # float32 (..., V)
+    terminated: np.ndarray  # bool
+    truncated: np.ndarray  # bool
+
+    def of_env(self, env: int) -> Steps:
+        """The ``(T,)`` steps of env ``env`` out of ``(T, M)`` ones."""
+        return Steps(*(a[:, env] for a in self))
+
+    @property
+    def num_transitions(self) -> int:
+        return int(self.actions.size)
+
+
+def pack_steps(
+    starts: np.ndarray,
+    obs: Mapping[str, np.ndarray],
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_obs: Mapping[str, np.ndarray],
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> Steps:
+    """One vector step of M envs (arrays with a leading M axis, maps (M, H, S, S)) as
+    :class:`Steps` with leading axes (1, M). ``next_obs`` is the true next observation (the
+    final one where an episode ended). An episode's first observation must repeat its frame
+    (ObservationBuilder's ``[f0, f0, f0]``): the replay rebuilds its stack from one frame."""
+    starts = np.asarray(starts, dtype=bool)
+    maps = np.asarray(obs["maps"])
+    frames = quantize(maps[:, -1])
+    for e in np.flatnonzero(starts):
+        if not all(np.array_equal(quantize(f), frames[e]) for f in maps[e, :-1]):
+            raise ReplayError(
+                f"env {e}: the first observation of an episode must repeat its frame "
+                "(ObservationBuilder's [f0, f0, f0])"
+            )
+    steps = Steps(
+        starts=starts,
+        frames=frames,
+        vectors=np.asarray(obs["vector"], dtype=np.float32),
+        actions=np.asarray(actions, dtype=np.int64),
+        rewards=np.asarray(rewards, dtype=np.float32),
+        next_frames=quantize(np.asarray(next_obs["maps"])[:, -1]),
+        next_vectors=np.asarray(next_obs["vector"], dtype=np.float32),
+        terminated=np.asarray(terminated, dtype=bool),
+        truncated=np.asarray(truncated, dtype=bool),
+    )
+    return Steps(*(a[None] for a in steps))
 
 
 class SumMinTree:
@@ -177,6 +271,7 @@ class PrioritizedReplay:
         self.max_priority = 1.0  # raw |td| + eps, before ** alpha
         self.next_row = np.zeros(self.num_envs, dtype=np.int64)  # next row to write, per env
         self.open_slot = np.full(self.num_envs, -1, dtype=np.int64)  # slot of the current obs
+        self._touched: List[int] = []  # slots written whose priorities are not set yet
         self.rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ writing
@@ -191,9 +286,6 @@ class PrioritizedReplay:
         arrays += (self.truncated, self.step_in_episode, self.valid, self.tree.sum, self.tree.min)
         return int(sum(a.nbytes for a in arrays))
 
-    def _quantize(self, maps: np.ndarray) -> np.ndarray:
-        return np.rint(np.clip(maps, 0.0, 1.0) * 255.0).astype(np.uint8)
-
     def _write_slot(self, env: int, frame: np.ndarray, vector: np.ndarray, t: int) -> int:
         """Write one step at the env's next row; returns its flat slot index."""
         seg = self.slots_per_env
@@ -205,9 +297,8 @@ class PrioritizedReplay:
             q = env * seg + (row + k) % seg
             if self.step_in_episode[q] >= k:
                 lost.append(q)
-        lost = np.asarray(lost, dtype=np.int64)
         self.valid[lost] = False
-        self.tree.set(lost, np.zeros(len(lost)))
+        self._touched.extend(lost)
         self.frames[slot] = frame
         self.vectors[slot] = vector
         self.step_in_episode[slot] = t
@@ -236,29 +327,96 @@ class PrioritizedReplay:
             raise ReplayError(f"maps must be {shape}, got {maps.shape} and {next_maps.shape}")
         slot = int(self.open_slot[env])
         if slot < 0:  # episode start
-            first = self._quantize(maps)
+            first = quantize(maps)
             if self.validate and not all(np.array_equal(f, first[-1]) for f in first):
                 raise ReplayError(
                     f"env {env}: the first observation of an episode must repeat its frame "
                     "(ObservationBuilder's [f0, f0, f0])"
                 )
-            slot = self._write_slot(env, first[-1], np.asarray(obs["vector"]), 0)
-        elif self.validate and not np.array_equal(self._quantize(maps[-1]), self.frames[slot]):
+            self._begin(env, first[-1], obs["vector"])
+        elif self.validate and not np.array_equal(quantize(maps[-1]), self.frames[slot]):
             raise ReplayError(
                 f"env {env}: obs is not the next_obs of the previous add (pass the final obs, "
                 "not the auto-reset one, as next_obs)"
             )
+        next_frame = quantize(next_maps[-1])
+        self._append(env, action, reward, next_frame, next_obs["vector"], terminated, truncated)
+        self._settle()
+
+    def _begin(self, env: int, frame: np.ndarray, vector: np.ndarray) -> None:
+        """Write an episode's first observation; it becomes the env's open slot."""
+        self.open_slot[env] = self._write_slot(env, frame, np.asarray(vector), 0)
+
+    def _append(
+        self,
+        env: int,
+        action: int,
+        reward: float,
+        next_frame: np.ndarray,
+        next_vector: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
+        """The transition from the env's open slot (at max priority) and its next obs."""
+        slot = int(self.open_slot[env])
         t = int(self.step_in_episode[slot])
-        nxt = self._write_slot(
-            env, self._quantize(next_maps[-1]), np.asarray(next_obs["vector"]), t + 1
-        )
+        nxt = self._write_slot(env, next_frame, np.asarray(next_vector), t + 1)
         self.actions[slot] = int(action)
         self.rewards[slot] = float(reward)
         self.terminated[slot] = bool(terminated)
         self.truncated[slot] = bool(truncated)
         self.valid[slot] = True
-        self.tree.set(np.array([slot]), np.array([self.max_priority**self.alpha]))
+        self._touched.append(slot)
         self.open_slot[env] = -1 if (terminated or truncated) else nxt
+
+    def _settle(self) -> None:
+        """Bring the priority tree up to date with the slots written since the last call:
+        one tree update for a whole batch of writes. A slot written is either unsampleable
+        now (priority 0) or a new transition (max priority)."""
+        if not self._touched:
+            return
+        slots = np.unique(np.asarray(self._touched, dtype=np.int64))
+        self._touched.clear()
+        new = self.max_priority**self.alpha
+        self.tree.set(slots, np.where(self.valid[slots], new, 0.0))
+
+    def extend(self, env: int, steps: Steps) -> None:
+        """Store consecutive transitions of env ``env`` (:class:`Steps` with a (T,) axis).
+
+        Each transition must start an episode exactly when none is open for the env
+        (``starts``), and otherwise continue the open one: its frame is checked against the
+        stored one (``validate``).
+        """
+        if not 0 <= env < self.num_envs:
+            raise ReplayError(f"env index {env} outside 0..{self.num_envs - 1}")
+        shape = (self.map_size, self.map_size)
+        if steps.frames.shape[1:] != shape or steps.next_frames.shape[1:] != shape:
+            raise ReplayError(f"frames must be {shape}, got {steps.frames.shape[1:]}")
+        try:
+            for k in range(len(steps.actions)):
+                slot = int(self.open_slot[env])
+                if steps.starts[k]:
+                    if slot >= 0:
+                        raise ReplayError(f"env {env}: an episode starts while one is still open")
+                    self._begin(env, steps.frames[k], steps.vectors[k])
+                elif slot < 0:
+                    raise ReplayError(
+                        f"env {env}: a transition continues an episode this replay does not hold "
+                        "(dropped or closed)"
+                    )
+                elif self.validate and not np.array_equal(steps.frames[k], self.frames[slot]):
+                    raise ReplayError(f"env {env}: obs is not the next obs of the previous step")
+                self._append(
+                    env,
+                    steps.actions[k],
+                    steps.rewards[k],
+                    steps.next_frames[k],
+                    steps.next_vectors[k],
+                    steps.terminated[k],
+                    steps.truncated[k],
+                )
+        finally:
+            self._settle()  # what was written stays consistent, also after an error
 
     def add_batch(
         self,
@@ -285,22 +443,52 @@ class PrioritizedReplay:
         """Forget the open episodes (e.g. envs reset on resume); stored transitions stay."""
         self.open_slot[:] = -1
 
+    def drop_open_episodes(self, envs: Iterable[int]) -> int:
+        """Forget the open episodes of these envs with their stored transitions (an actor
+        died mid-episode: the rest will never come). Their slots become unsampleable and the
+        env's next episode is written over them. Returns the number of transitions dropped."""
+        seg = self.slots_per_env
+        dropped = 0
+        for env in envs:
+            slot = int(self.open_slot[env])
+            if slot < 0:
+                continue
+            t = int(self.step_in_episode[slot])
+            n = min(t + 1, seg)  # the episode's slots, its open observation included
+            row = slot - env * seg
+            slots = env * seg + (row - np.arange(n)) % seg
+            dropped += int(np.count_nonzero(self.valid[slots]))
+            self.valid[slots] = False
+            self.tree.set(slots, np.zeros(n))
+            self.next_row[env] = (row - (n - 1)) % seg
+            self.open_slot[env] = -1
+        return dropped
+
     # ------------------------------------------------------------------ sampling
 
-    def _stack(self, slots: np.ndarray, t: np.ndarray) -> np.ndarray:
+    def _stack(self, slots: np.ndarray, t: np.ndarray, uint8_maps: bool = False) -> np.ndarray:
         seg = self.slots_per_env
         base = (slots // seg) * seg
         row = slots % seg
         back = np.arange(self.history - 1, -1, -1)  # oldest first
         rows = (row[:, None] - np.minimum(back[None, :], t[:, None])) % seg
-        return self.frames[base[:, None] + rows].astype(np.float32) / np.float32(255.0)
+        frames = self.frames[base[:, None] + rows]
+        return frames if uint8_maps else frames.astype(np.float32) / np.float32(255.0)
 
     def probabilities(self) -> np.ndarray:
         """P(i) = p_i^alpha / sum_k p_k^alpha for every slot (0 for unsampleable)."""
         return self.tree.leaves() / self.tree.total
 
-    def sample(self, batch_size: int, beta: float) -> Batch:
-        """``batch_size`` transitions drawn with P(i) ~ p_i^alpha (stratified, with repeats)."""
+    def sample(
+        self,
+        batch_size: int,
+        beta: float,
+        n_step: int = 1,
+        gamma: float = 0.99,
+        uint8_maps: bool = False,
+    ) -> Batch:
+        """``batch_size`` transitions drawn with P(i) ~ p_i^alpha (stratified, with repeats);
+        ``n_step`` > 1 gives n-step returns with discount ``gamma`` (module docstring)."""
         n = len(self)
         if n == 0:
             raise ReplayError("cannot sample: the replay holds no complete transition")
@@ -313,28 +501,70 @@ class PrioritizedReplay:
         p_min = self.tree.min_positive / total
         # w_i = (N P_i)^-beta / max_j (N P_j)^-beta, the max over the whole buffer
         weights = ((n * p) ** (-beta) / (n * p_min) ** (-beta)).astype(np.float32)
-        return self.batch_at(slots, weights)
+        return self.batch_at(slots, weights, n_step, gamma, uint8_maps)
 
-    def batch_at(self, indices: np.ndarray, weights: Optional[np.ndarray] = None) -> Batch:
-        """The transitions at these slot indices (weights 1 unless given); no checks."""
+    def batch_at(
+        self,
+        indices: np.ndarray,
+        weights: Optional[np.ndarray] = None,
+        n_step: int = 1,
+        gamma: float = 0.99,
+        uint8_maps: bool = False,
+    ) -> Batch:
+        """The transitions at these slot indices (weights 1 unless given); no checks.
+
+        ``uint8_maps``: maps come back as stored (uint8, ``value * 255``), for a learner that
+        converts them on its own device.
+        """
         slots = np.asarray(indices, dtype=np.int64)
         if weights is None:
             weights = np.ones(len(slots), dtype=np.float32)
+        if not 1 <= n_step < self.slots_per_env:
+            raise ReplayError(f"n_step must be in 1..{self.slots_per_env - 1}, got {n_step}")
         seg = self.slots_per_env
-        nxt = (slots // seg) * seg + (slots % seg + 1) % seg
         t = self.step_in_episode[slots].astype(np.int64)
+        rewards = self.rewards[slots].copy()
+        terminated = self.terminated[slots].copy()
+        truncated = self.truncated[slots].copy()
+        discounts, ahead = None, 1
+        if n_step > 1:
+            rewards, terminated, truncated, ahead = self._n_step(slots, t, n_step, gamma)
+            discounts = (float(gamma) ** ahead).astype(np.float32)
+        nxt = (slots // seg) * seg + (slots % seg + ahead) % seg
         return Batch(
-            maps=self._stack(slots, t),
+            maps=self._stack(slots, t, uint8_maps),
             vector=self.vectors[slots].copy(),
             actions=self.actions[slots].astype(np.int64),
-            rewards=self.rewards[slots].copy(),
-            next_maps=self._stack(nxt, t + 1),
+            rewards=rewards,
+            next_maps=self._stack(nxt, t + ahead, uint8_maps),
             next_vector=self.vectors[nxt].copy(),
-            terminated=self.terminated[slots].copy(),
-            truncated=self.truncated[slots].copy(),
+            terminated=terminated,
+            truncated=truncated,
             weights=weights,
             indices=slots,
+            discounts=discounts,
         )
+
+    def _n_step(self, slots: np.ndarray, t: np.ndarray, n_step: int, gamma: float):
+        """(discounted return, terminated, truncated, steps taken) of up to n steps from each
+        slot, within its episode and the stored stream."""
+        seg = self.slots_per_env
+        base, row = (slots // seg) * seg, slots % seg
+        ret = self.rewards[slots].astype(np.float64)
+        terminated = self.terminated[slots].copy()
+        truncated = self.truncated[slots].copy()
+        ahead = np.ones(len(slots), dtype=np.int64)
+        going = ~(terminated | truncated)
+        for k in range(1, n_step):
+            s = base + (row + k) % seg
+            # a later step of the same episode that starts a stored transition
+            going &= self.valid[s] & (self.step_in_episode[s] == t + k)
+            ret += np.where(going, float(gamma) ** k * self.rewards[s], 0.0)
+            ahead += going
+            terminated = np.where(going, self.terminated[s], terminated)
+            truncated = np.where(going, self.truncated[s], truncated)
+            going &= ~(self.terminated[s] | self.truncated[s])
+        return ret.astype(np.float32), terminated, truncated, ahead
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         """p_i = |td_i| + eps; slots overwritten since sampling are left alone."""

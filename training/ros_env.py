@@ -29,7 +29,14 @@ from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 from box2d_sim.pose2d import pose2d_from_pose, pose2d_from_transform
-from training.envs import NavEnvBase, NavEnvConfig, global_path, obs_dict, task_options
+from training.envs import (
+    NavEnvBase,
+    NavEnvConfig,
+    episode_family,
+    global_path,
+    obs_dict,
+    task_options,
+)
 
 __all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master"]
 
@@ -370,6 +377,7 @@ class RosBridgeNavEnv(NavEnvBase):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(0, 2**31 - 1))
         params = {**self.curriculum, **((options or {}).get("scenario", {}))}
+        params["family"] = episode_family(params.get("family"), self.np_random)
         task = task_options(options)
         with self._map_cond:
             maps_before = len(self._maps)

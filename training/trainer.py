@@ -1,11 +1,13 @@
 """The training loop: vectorised env -> epsilon-greedy -> replay -> D3QN updates.
 
 :func:`train` builds a :class:`TrainingRun` and calls :meth:`TrainingRun.run`, whose loop
-is ``act`` (epsilon-greedy over all envs), ``store`` (step the envs, fill the replay, count
-finished episodes, advance the curriculum) and ``learn`` (the gradient updates owed), then
-``log``, ``validate`` and ``checkpoint`` on their periods. A run is started fresh
-(``_start``, or ``_warm_start`` from another run) or resumed (``_resume``); all of its state
-is in the run's fields.
+is ``collect`` (one epsilon-greedy step of all envs, training.collect), ``receive`` (fill the
+replay, count finished episodes, advance the curriculum) and ``learn`` (the gradient updates
+owed), then ``periodic``: ``log``, ``validate`` and ``checkpoint`` on their periods. A run is
+started fresh (``_start``, or ``_warm_start`` from another run) or resumed (``_resume``); all
+of its state is in the run's fields. With a ``ray:`` block the same run is distributed
+(training.apex.ApexRun, a subclass: actors collect, this process learns); this class is the
+single-process reference it is tested against.
 
 Run folder (``run_dir``)::
 
@@ -27,7 +29,9 @@ one entry per call of :func:`train` on the folder, appended on ``--resume``: ``c
 command line; ``python -m training`` passes its own), ``git_commit`` and
 ``git_dirty`` (uncommitted changes to tracked or untracked, not ignored, files),
 ``versions`` (python, numpy, torch), ``started``/``ended`` (UTC, ISO 8601), ``outcome``
-(``running``, ``finished``, ``interrupted``, or ``failed: <error>``), ``start_step`` (0, or
+(``running``, ``finished``, ``time limit`` (the ``time_limit`` of :func:`train` ran out: the
+run was checkpointed and can be resumed), ``interrupted``, or ``failed: <error>``),
+``start_step`` (0, or
 the checkpoint it resumed from), ``last_checkpoint``, ``end_step`` and ``config`` (the
 resolved config of that call). The entry is rewritten at start, at each checkpoint and at the
 end, so a call killed outright keeps ``outcome: running`` and ``ended: null``, with the
@@ -99,9 +103,10 @@ import torch
 import yaml
 
 from drl_local_planner.fileio import atomic_open, atomic_write_text
+from training.collect import Collector, EnvSpec, Episode, env_spec
 from training.curriculum import Curriculum, CurriculumConfig
 from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at
-from training.replay import PrioritizedReplay
+from training.replay import PrioritizedReplay, Steps
 
 __all__ = ["LOG_COLUMNS", "TrainConfig", "TrainConfigError", "TrainResult", "TrainingRun", "train"]
 
@@ -165,6 +170,8 @@ class TrainConfig:
     """First validation seed (training.evaluate's test sets use 100000 on)."""
     eval_sets: List[str] = field(default_factory=lambda: ["static", "moving"])
     """training.evaluate test sets to validate on."""
+    ray: Optional[Any] = None
+    """Distributed training on Ray: training.apex.ApexConfig fields (null: one process)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.d3qn, Mapping):
@@ -206,6 +213,10 @@ class TrainConfig:
                 f"eval_sets: unknown test set(s) {unknown}; known: {sorted(TEST_SETS)}"
             )
         _refuse_held_out_families(self)
+        if self.ray is not None:
+            from training.apex import ApexConfig
+
+            self.ray = ApexConfig.from_dict(self.ray)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
@@ -271,6 +282,7 @@ def train(
     progress: bool = True,
     validator: Optional[Validator] = None,
     command: Optional[Sequence[str]] = None,
+    time_limit: Optional[float] = None,
 ) -> TrainResult:
     """Train (or, with ``resume``, go on training) the run that ``config`` describes.
 
@@ -279,13 +291,20 @@ def train(
     finished run with ``resume``). ``validator(agent, cfg) -> {set: success rate}`` replaces
     the greedy validation on training.evaluate's test sets (tests). ``command`` is the
     command line recorded in record.yaml and the exported metadata (default: this process's).
+    ``time_limit`` [s]: stop after that long in the loop, checkpointed (outcome ``time
+    limit``). A config with a ``ray:`` block runs training.apex.ApexRun.
     """
     cfg = config if isinstance(config, TrainConfig) else TrainConfig.from_yaml(config)
     if total_steps is not None:
         cfg.total_steps = int(total_steps)
     if command is None:
         command = [os.path.basename(sys.executable), *sys.argv]
-    run = TrainingRun(
+    run_class = TrainingRun
+    if cfg.ray is not None:
+        from training.apex import ApexRun
+
+        run_class = ApexRun
+    run = run_class(
         cfg,
         resume=resume,
         env_factory=env_factory or _default_env_factory,
@@ -293,6 +312,7 @@ def train(
         validator=validator,
         progress=progress,
         command=shlex.join(command),
+        time_limit=time_limit,
     )
     return run.run()
 
@@ -309,7 +329,13 @@ class LogMark(NamedTuple):
 
 
 class TrainingRun:
-    """One call of :func:`train` on a run folder; see the module docstring."""
+    """One call of :func:`train` on a run folder; see the module docstring.
+
+    What a distributed run does differently is in the methods marked "envs" below
+    (``_open_envs``, ``_begin_envs``, ``_restore_envs``, ``_envs_state``, ``_close_envs``),
+    ``_set_curriculum``, ``_epsilon`` and ``_loop``; the replay, the updates, the logs,
+    validation, checkpoints and run records are this class's for both.
+    """
 
     def __init__(
         self,
@@ -320,8 +346,10 @@ class TrainingRun:
         validator: Optional[Validator],
         progress: bool,
         command: str,
+        time_limit: Optional[float] = None,
     ) -> None:
         self.cfg = cfg
+        self.time_limit = time_limit
         self.checkpoint_root = os.path.join(cfg.run_dir, "checkpoints")
         os.makedirs(self.checkpoint_root, exist_ok=True)
         latest = _latest_checkpoint(cfg.run_dir)
@@ -332,26 +360,26 @@ class TrainingRun:
             )
         torch.set_num_threads(cfg.d3qn.num_threads)
         torch.manual_seed(cfg.seed)  # before the agent: it seeds the network init
-        self.agent = D3QNAgent(cfg.d3qn, network_factory)
-        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
-        self.env = env_factory(cfg.num_envs, cfg.seed, **cfg.env)
+        self.agent = D3QNAgent(cfg.d3qn, network_factory, device=self._learner_device())
+        self.spec, replay_envs = self._open_envs(env_factory, network_factory)
         self.replay = PrioritizedReplay(
             cfg.d3qn.replay_capacity,
-            num_envs=cfg.num_envs,
+            num_envs=replay_envs,
             alpha=cfg.d3qn.per_alpha,
             eps=cfg.d3qn.per_eps,
             seed=int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0]),
-            **_replay_shape(env=self.env),
+            **_replay_shape(self.spec.observation_space),
         )
+        self.mirror = _mirror(cfg, self.spec)
         self.curriculum = Curriculum.from_config(cfg.curriculum)
         self.validator = validator or _validate
         self.episode_stats: deque = deque(maxlen=cfg.stats_window)
         self.step = 0
+        self.periodic_step = 0  # self.step at the last periodic(): what the periods count from
         self.episodes_done = 0
         self.pending_updates = 0  # env transitions not yet turned into updates
         self.best_eval = -math.inf
         self.epsilon = epsilon_at(0, cfg.d3qn)
-        self.obs: Dict[str, np.ndarray] = {}
         self.call = _describe_call(command, cfg)
         self.lineage: List[Dict[str, Any]] = []  # the calls whose steps make up the network
         self.warm_start: Optional[Dict[str, Any]] = None
@@ -359,6 +387,7 @@ class TrainingRun:
             self._start()
         else:
             self._resume(latest)
+        self.periodic_step = self.step
         self.last_checkpoint = self.step if latest is not None else -1
         self.record = RunRecord(os.path.join(cfg.run_dir, "record.yaml"), self.call, self.step)
         self.log_file = ProgressLog(cfg.run_dir, self.step, resumed=latest is not None)
@@ -372,6 +401,62 @@ class TrainingRun:
 
             self.bar = tqdm(total=cfg.total_steps, initial=self.step, unit="step",
                             dynamic_ncols=True)  # fmt: skip
+        self.deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
+
+    # ------------------------------------------------------------------ envs
+
+    def _learner_device(self) -> str:
+        return "cpu"
+
+    def _open_envs(
+        self, env_factory: EnvFactory, network_factory: Callable[[], torch.nn.Module]
+    ) -> Tuple[EnvSpec, int]:
+        """Build the envs; (their spec, the number of env streams the replay keeps)."""
+        cfg = self.cfg
+        self.env = env_factory(cfg.num_envs, cfg.seed, **cfg.env)
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
+        self.collector = Collector(self.env, self.rng)
+        return env_spec(self.env), cfg.num_envs
+
+    def _begin_envs(self) -> None:
+        """First episodes of a fresh run, at the current curriculum stage."""
+        self.env.set_curriculum(self.curriculum.params)
+        self.collector.reset(seed=self.cfg.seed)
+
+    def _restore_envs(self, state: Mapping[str, Any]) -> None:
+        """The envs as the checkpoint ``state`` left them, or fresh episodes (see the module
+        docstring, "Resume")."""
+        self.rng.bit_generator.state = state["rng"]
+        self.env.set_curriculum(self.curriculum.params)
+        if state["env"] is not None and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(state["env"])
+            self.collector.obs = state["obs"]
+            self.collector.starts = self.replay.open_slot < 0
+            self.collector.steps = self.step
+        else:  # the env cannot be restored: start fresh episodes, close the open ones
+            seed = int(np.random.SeedSequence([self.cfg.seed, self.step]).generate_state(1)[0] >> 1)
+            self.collector.reset(seed=seed, steps=self.step)
+            self.replay.end_episodes()
+
+    def _envs_state(self) -> Dict[str, Any]:
+        """The envs' part of state.pt."""
+        return {
+            "rng": self.rng.bit_generator.state,
+            "env": self.env.state_dict() if hasattr(self.env, "state_dict") else None,
+            "obs": {k: np.array(v) for k, v in self.collector.obs.items()},
+        }
+
+    def _close_envs(self) -> None:
+        if hasattr(self.env, "close"):
+            self.env.close()
+
+    def _set_curriculum(self, params: Dict[str, Any]) -> None:
+        """The curriculum moved on: the envs' next resets use ``params``."""
+        self.env.set_curriculum(params)
+
+    def _epsilon(self, step: int) -> float:
+        """Exploration at env step ``step`` (the schedule of training.d3qn.epsilon_at)."""
+        return epsilon_at(step, self.cfg.d3qn)
 
     # ------------------------------------------------------------------ the loop
 
@@ -380,21 +465,12 @@ class TrainingRun:
         cfg = self.cfg
         outcome = "failed"
         try:
-            while self.step < cfg.total_steps:
-                self.store(self.act())
-                self.learn()
-                if self._crossed(cfg.log_every):
-                    self.log()
-                if cfg.eval_every and self._crossed(cfg.eval_every):
-                    self.validate()  # before the checkpoint, so a resumed run has its best score
-                if self._crossed(cfg.checkpoint_every):
-                    self.checkpoint()
-                self._show_progress()
+            self._loop()
             if not self.rows or self.rows[-1]["step"] != self.step:
                 self.log()
             self.checkpoint()
             self._export(os.path.join(cfg.run_dir, "model_final_fp16.pt"), "float16")
-            outcome = "finished"
+            outcome = "finished" if self.step >= cfg.total_steps else "time limit"
         except KeyboardInterrupt:
             outcome = "interrupted"
             raise
@@ -406,51 +482,77 @@ class TrainingRun:
         return TrainResult(self.agent, self.step, self.agent.updates, self.episodes_done,
                            self.curriculum.stage, self.rows, self.losses)  # fmt: skip
 
-    def act(self) -> np.ndarray:
-        """Epsilon-greedy actions for every env at the current step."""
-        self.epsilon = epsilon_at(self.step, self.cfg.d3qn)
-        return self.agent.act(self.obs, self.epsilon, self.rng)
+    def _loop(self) -> None:
+        """Collect one step of every env, receive it, learn, periodic; until the end."""
+        while self.step < self.cfg.total_steps and not self.out_of_time():
+            self.epsilon = self._epsilon(self.step)
+            steps, episodes = self.collector.collect(self.agent.q_values, self._epsilon, 1)
+            self.receive(steps, episodes)
+            self.learn()
+            self.periodic()
 
-    def store(self, actions: np.ndarray) -> None:
-        """Step the envs, store the transitions, count finished episodes (curriculum)."""
-        next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
-        # the auto-reset env returns the new episode's first obs; the replay needs the last
-        true_next = {k: np.array(v, copy=True) for k, v in next_obs.items()}
-        for i, info in enumerate(infos):
-            if terminated[i] or truncated[i]:
-                for k in true_next:
-                    true_next[k][i] = info["final_obs"][k]
-        self.replay.add_batch(self.obs, actions, rewards, true_next, terminated, truncated)
-        self.obs = next_obs
-        self.step += self.cfg.num_envs
-        for info in infos:
-            if "episode" not in info:
-                continue
-            episode = info["episode"]
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def receive(self, steps: Steps, episodes: Sequence[Episode], first_env: int = 0) -> None:
+        """Store transitions of envs ``first_env...`` (Steps with axes (vector steps, envs)),
+        count the finished episodes (curriculum) and owe the updates for them."""
+        vector_steps, num_envs = steps.actions.shape
+        for j in range(num_envs):
+            self.replay.extend(first_env + j, steps.of_env(j))
+        # each vector step that ends at learning_starts or later owes its transitions
+        ends = self.step + num_envs * np.arange(1, vector_steps + 1)
+        learning = int(np.count_nonzero(ends >= self.cfg.d3qn.learning_starts))
+        self.pending_updates += num_envs * learning
+        self.step += steps.num_transitions
+        for _, episode in episodes:
             self.episodes_done += 1
             self.episode_stats.append({k: float(episode[k]) for k in EPISODE_KEYS})
             if self.curriculum.record(bool(episode["success"])):
-                self.env.set_curriculum(self.curriculum.params)
+                self._set_curriculum(self.curriculum.params)
+
+    @property
+    def updates_owed(self) -> int:
+        return self.pending_updates // self.cfg.d3qn.train_every
 
     def learn(self) -> None:
         """The gradient updates owed: one per ``train_every`` transitions after learning_starts."""
+        while self.updates_owed > 0:
+            self.update()
+
+    def update(self) -> None:
+        """One gradient update (one of those owed), priorities and target sync included."""
         d = self.cfg.d3qn
-        if self.step < d.learning_starts:
-            return
-        self.pending_updates += self.cfg.num_envs
-        while self.pending_updates >= d.train_every:
-            self.pending_updates -= d.train_every
-            batch = self.replay.sample(d.batch_size, beta_at(self.step, d))
-            out = self.agent.update(batch)
-            self.replay.update_priorities(batch.indices, out["td_errors"])
-            self.agent.maybe_sync_target()
-            self.losses.append(out["loss"])
-            for key in UPDATE_KEYS:
-                self.update_window[key].append(out[key])
+        self.pending_updates -= d.train_every
+        batch = self.replay.sample(d.batch_size, beta_at(self.step, d), d.n_step, d.gamma,
+                                   uint8_maps=self.agent.device.type != "cpu")  # fmt: skip
+        if self.mirror is not None:
+            # Drawn from the update count, so a resumed run mirrors the rows it would have.
+            rng = np.random.default_rng([self.cfg.seed, 3, self.agent.updates])
+            batch = self.mirror.augment(batch, d.mirror, rng)
+        out = self.agent.update(batch)
+        self.replay.update_priorities(batch.indices, out["td_errors"])
+        self.agent.maybe_sync_target()
+        self.losses.append(out["loss"])
+        for key in UPDATE_KEYS:
+            self.update_window[key].append(out[key])
+
+    def periodic(self) -> None:
+        """log, validate and checkpoint where the steps since the last call crossed their
+        periods; the progress bar."""
+        cfg = self.cfg
+        if self._crossed(cfg.log_every):
+            self.log()
+        if cfg.eval_every and self._crossed(cfg.eval_every):
+            self.validate()  # before the checkpoint, so a resumed run has its best score
+        if self._crossed(cfg.checkpoint_every):
+            self.checkpoint()
+        self.periodic_step = self.step
+        self._show_progress()
 
     def _crossed(self, every: int) -> bool:
-        """Whether the last ``store`` (num_envs steps) crossed a multiple of ``every``."""
-        return self.step // every > (self.step - self.cfg.num_envs) // every
+        """Whether the steps since the last ``periodic`` crossed a multiple of ``every``."""
+        return self.step // every > self.periodic_step // every
 
     # ------------------------------------------------------------------ log, validate
 
@@ -477,7 +579,7 @@ class TrainingRun:
             "timeout_rate": episode_mean("timeout"),
             "mean_return": episode_mean("return"),
             "mean_length": episode_mean("length"),
-            "epsilon": epsilon_at(self.step, d),
+            "epsilon": self._epsilon(self.step),
             "beta": beta_at(self.step, d),
             "stage": self.curriculum.stage,
             "updates": self.agent.updates,
@@ -520,7 +622,7 @@ class TrainingRun:
     def _show_progress(self) -> None:
         if self.bar is None:
             return
-        self.bar.update(self.cfg.num_envs)
+        self.bar.update(self.step - self.bar.n)
         if self.episode_stats:
             success = np.mean([e["success"] for e in self.episode_stats])
             self.bar.set_postfix(success=f"{success:.2f}", stage=self.curriculum.stage,
@@ -557,14 +659,12 @@ class TrainingRun:
             "config": self.cfg.to_dict(),
             "agent": self.agent.state_dict(),
             "curriculum": self.curriculum.state_dict(),
-            "rng": self.rng.bit_generator.state,
+            **self._envs_state(),
             "torch_rng": torch.get_rng_state(),
             "step": self.step,
             "episodes": self.episodes_done,
             "pending_updates": self.pending_updates,
             "episode_stats": list(self.episode_stats),
-            "env": self.env.state_dict() if hasattr(self.env, "state_dict") else None,
-            "obs": {k: np.array(v) for k, v in self.obs.items()},
             "best_eval": self.best_eval,
             "lineage": [dict(c) for c in self.lineage],
             "warm_start": self.warm_start,
@@ -600,14 +700,13 @@ class TrainingRun:
         return meta
 
     def _export(self, path: str, dtype: str, **extra: Any) -> None:
-        _export_model(path, self.agent, self.cfg, self.env, self.metadata(**extra), dtype)
+        _export_model(path, self.agent, self.cfg, self.spec, self.metadata(**extra), dtype)
 
     def _close(self, outcome: str) -> None:
         if self.bar is not None:
             self.bar.close()
         self.log_file.close()
-        if hasattr(self.env, "close"):
-            self.env.close()
+        self._close_envs()
         self.record.update(outcome=outcome, ended=_utc_now(), end_step=self.step)
 
     # ------------------------------------------------------------------ start, resume
@@ -619,19 +718,23 @@ class TrainingRun:
             self._warm_start(cfg.init_from)
         with open(os.path.join(cfg.run_dir, "config.yaml"), "w", encoding="utf-8") as f:
             yaml.safe_dump(cfg.to_dict(), f, sort_keys=False)
-        self.env.set_curriculum(self.curriculum.params)
-        self.obs, _ = self.env.reset(seed=cfg.seed)
+        self._begin_envs()
         self.lineage = [_lineage_entry(self.call, 0)]
 
     def _warm_start(self, folder: str) -> None:
-        """Weights (and replay) of another run's checkpoint folder; see the module docstring."""
+        """Weights (and replay) of another run's checkpoint folder, or the weights of an
+        exported network (a model file such as the shipped ``d3qn.pt``); see the module
+        docstring."""
+        if os.path.isfile(folder):
+            self._warm_start_from_network(folder)
+            return
         state_path = os.path.join(folder, "state.pt")
         if not os.path.isfile(state_path):
             raise TrainConfigError(
                 f"init_from: {folder!r} is not a checkpoint folder (no state.pt; give "
                 "<run_dir>/checkpoints/step_N)"
             )
-        state = torch.load(state_path, weights_only=False)
+        state = torch.load(state_path, map_location="cpu", weights_only=False)
         try:
             self.agent.online.load_state_dict(state["agent"]["online"])
             self.agent.target.load_state_dict(state["agent"]["target"])
@@ -649,28 +752,49 @@ class TrainingRun:
         metadata = state.get("metadata") or _model_metadata(folder)
         self.warm_start = {"checkpoint": folder, "metadata": metadata}
 
+    def _warm_start_from_network(self, path: str) -> None:
+        """Online and target weights from an exported network (float16 exports are widened
+        to float32); it carries no replay, so ``init_replay`` must be false."""
+        from drl_local_planner.actions import ActionTable
+        from drl_local_planner.checkpoint import CheckpointError, load_checkpoint
+        from drl_local_planner.observation import ObservationConfig
+
+        if self.cfg.init_replay:
+            raise TrainConfigError(
+                f"init_from {path!r} is a network file, which holds no replay: set "
+                "init_replay: false"
+            )
+        try:
+            model, _, _, metadata = load_checkpoint(
+                path,
+                expect_observation=ObservationConfig.from_dict(
+                    (self.cfg.env or {}).get("observation") or {}
+                ),
+                expect_actions=self.spec.actions or ActionTable(),
+            )
+        except CheckpointError as exc:
+            raise TrainConfigError(f"init_from {path!r}: {exc}") from None
+        try:
+            self.agent.online.load_state_dict(model.state_dict())
+            self.agent.target.load_state_dict(model.state_dict())
+        except RuntimeError as exc:
+            raise TrainConfigError(f"init_from {path!r}: network does not match: {exc}") from None
+        self.warm_start = {"checkpoint": path, "metadata": metadata}
+
     def _resume(self, folder: str) -> None:
         """Restore the checkpoint ``folder`` of this run; refuse a changed config."""
         cfg = self.cfg
-        state = torch.load(os.path.join(folder, "state.pt"), weights_only=False)
+        state = torch.load(os.path.join(folder, "state.pt"), map_location="cpu", weights_only=False)
         _check_resumable(cfg, dict(state["config"]))
         self.agent.load_state_dict(state["agent"])
         self.replay.load(os.path.join(folder, "replay.npz"))
         self.curriculum.load_state_dict(state["curriculum"])
-        self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         self.step, self.episodes_done = int(state["step"]), int(state["episodes"])
         self.pending_updates = int(state["pending_updates"])
         self.episode_stats.extend(state["episode_stats"])
         self.best_eval = float(state.get("best_eval", -math.inf))
-        self.env.set_curriculum(self.curriculum.params)
-        if state["env"] is not None and hasattr(self.env, "load_state_dict"):
-            self.env.load_state_dict(state["env"])
-            self.obs = state["obs"]
-        else:  # the env cannot be restored: start fresh episodes, close the open ones
-            reseed = int(np.random.SeedSequence([cfg.seed, self.step]).generate_state(1)[0] >> 1)
-            self.obs, _ = self.env.reset(seed=reseed)
-            self.replay.end_episodes()
+        self._restore_envs(state)
         # checkpoints from before run records: the steps up to here are of an unknown call
         earlier = state.get("lineage") or [_lineage_entry(None, 0)]
         self.lineage = [*earlier, _lineage_entry(self.call, self.step)]
@@ -680,14 +804,24 @@ class TrainingRun:
 
 
 def _check_resumable(cfg: TrainConfig, saved: Dict[str, Any]) -> None:
-    """total_steps may grow and the thread count follow the machine; all else must match."""
+    """total_steps may grow, and the thread count and the ray block's deployment keys follow
+    the machine; all else must match."""
     now = cfg.to_dict()
     saved["d3qn"] = dict(saved["d3qn"])
     if saved["d3qn"].get("per_beta_steps") is None:
         # written before per_beta_steps was its own key: beta followed that total_steps
         saved["d3qn"]["per_beta_steps"] = saved["total_steps"]
+    saved["d3qn"].setdefault("n_step", 1)  # written before n-step targets
+    saved["d3qn"].setdefault("bf16", False)  # written before the bf16 switch
+    saved["d3qn"].setdefault("mirror", 0.0)  # written before mirror augmentation
+    saved.setdefault("ray", None)
     for cfg_dict in (saved, now):
         cfg_dict["d3qn"] = {k: v for k, v in cfg_dict["d3qn"].items() if k != "num_threads"}
+        if cfg_dict["ray"] is not None:  # where it runs may change, not what it computes
+            from training.apex import ApexConfig
+
+            ray = {k: v for k, v in cfg_dict["ray"].items() if k not in ApexConfig.DEPLOYMENT}
+            cfg_dict["ray"] = ray
     differ = sorted(k for k in now if k != "total_steps" and saved.get(k) != now[k])
     if differ:
         raise TrainConfigError(
@@ -842,22 +976,53 @@ def _latest_checkpoint(run_dir: str) -> Optional[str]:
     return folder
 
 
-def _export_model(path: str, agent: D3QNAgent, cfg: TrainConfig, env: Any, meta: Dict, dtype: str):
+def _export_model(
+    path: str, agent: D3QNAgent, cfg: TrainConfig, spec: EnvSpec, meta: Dict, dtype: str
+) -> None:
     net = agent.online
     if not hasattr(net, "arch"):  # a stand-in network (tests): plain state dict
         with atomic_open(path) as f:
-            torch.save({k: v.to(getattr(torch, dtype)) for k, v in net.state_dict().items()}, f)
+            state = {k: v.to("cpu", getattr(torch, dtype)) for k, v in net.state_dict().items()}
+            torch.save(state, f)
         return
-    from drl_local_planner.actions import ActionTable
-    from drl_local_planner.observation import ObservationConfig
     from drl_local_planner.qnetwork import save_checkpoint
 
-    first = getattr(env, "envs", [None])[0]
-    actions = getattr(first, "actions", None) or ActionTable()
-    obs_cfg = getattr(first, "obs_cfg", None)
-    if not isinstance(obs_cfg, ObservationConfig):
-        obs_cfg = ObservationConfig.from_dict(cfg.env.get("observation") or {})
+    obs_cfg, actions = _observation_and_actions(cfg, spec)
     save_checkpoint(path, net, obs_cfg, actions, meta, dtype)
+
+
+def _observation_and_actions(cfg: TrainConfig, spec: EnvSpec) -> Tuple[Any, Any]:
+    """The envs' ObservationConfig and ActionTable (the config's where the envs name none)."""
+    from drl_local_planner.actions import ActionTable
+    from drl_local_planner.observation import ObservationConfig
+
+    actions = spec.actions or ActionTable()
+    obs_cfg = spec.obs_cfg
+    if not isinstance(obs_cfg, ObservationConfig):
+        obs_cfg = ObservationConfig.from_dict((cfg.env or {}).get("observation") or {})
+    return obs_cfg, actions
+
+
+def _mirror(cfg: TrainConfig, spec: EnvSpec) -> Any:
+    """The minibatch mirror (training.mirror.LeftRightMirror) of ``d3qn.mirror``, or None
+    when it is 0."""
+    if cfg.d3qn.mirror <= 0.0:
+        return None
+    from training.mirror import LeftRightMirror, MirrorError
+
+    obs_cfg, actions = _observation_and_actions(cfg, spec)
+    maps_shape = tuple(spec.observation_space["maps"].shape[-2:])
+    vector_size = spec.observation_space["vector"].shape[-1]
+    if maps_shape != (obs_cfg.size, obs_cfg.size) or vector_size != 4:
+        raise TrainConfigError(
+            f"d3qn mirror: the envs' maps are {maps_shape} and vectors {vector_size} long, not "
+            f"the observation's {obs_cfg.size} x {obs_cfg.size} and 4 (goal x, goal y, v, w): "
+            "the mirror would flip the wrong values"
+        )
+    try:
+        return LeftRightMirror(actions, obs_cfg)
+    except MirrorError as err:
+        raise TrainConfigError(f"d3qn mirror: {err}") from None
 
 
 def _cut_csv(path: str, step: int) -> None:
@@ -886,9 +1051,11 @@ def _refuse_held_out_families(cfg: TrainConfig) -> None:
         **{f"eval_sets ({name})": TEST_SETS[name].get("family") for name in cfg.eval_sets},
     }
     for where, family in used.items():
-        if family in HELD_OUT_FAMILIES:
+        for one in family if isinstance(family, (list, tuple)) else [family]:
+            if one not in HELD_OUT_FAMILIES:
+                continue
             raise TrainConfigError(
-                f"{where}: family {family!r} is held out of training and validation "
+                f"{where}: family {one!r} is held out of training and validation "
                 f"(held out: {', '.join(HELD_OUT_FAMILIES)}); it is for testing only"
             )
 
@@ -914,9 +1081,8 @@ def _validate(agent: D3QNAgent, cfg: TrainConfig) -> Dict[str, float]:
     return {row.test_set: row.success_rate for row in rows}
 
 
-def _replay_shape(env: Any) -> Dict[str, int]:
-    """History, map size and vector length from the env's (single-env) observation space."""
-    space = getattr(env, "observation_space", None)
+def _replay_shape(space: Any) -> Dict[str, int]:
+    """History, map size and vector length from the (single-env) observation space."""
     try:
         history, size, _ = space["maps"].shape
         (vector_dim,) = space["vector"].shape

@@ -13,7 +13,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tests.benchmarks import bench_families, bench_planner, bench_sim, bench_training
+from tests.benchmarks import bench_cpu, bench_families, bench_planner, bench_sim, bench_training
 from tests.rosgraph_harness import RosGraph
 
 SUITES = {
@@ -21,6 +21,7 @@ SUITES = {
     "planner": bench_planner.run,
     "training": bench_training.run,
     "families": bench_families.run,
+    "cpu": bench_cpu.run,
 }
 
 

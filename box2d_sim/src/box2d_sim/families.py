@@ -229,8 +229,21 @@ class _Builder:
             self.note(feature, *self.xy(*point), width)
 
 
+_ROUNDING = 1e-9
+"""Relative slack under which an inverted span is taken for rounding."""
+
+
 def _uniform(gen: np.random.Generator, span: Range) -> float:
-    return float(gen.uniform(span[0], span[1]))
+    """A draw from span; a span inverted by rounding alone (bounds computed to meet, e.g. a
+    wall as thick as the room between start and goal) is the point it collapsed to. numpy
+    raises on any inverted span: a U-trap world did that 246k steps into a training run, and
+    ended it."""
+    lo, hi = float(span[0]), float(span[1])
+    if hi < lo:
+        if lo - hi > _ROUNDING * max(1.0, abs(lo)):
+            raise ScenarioError(f"cannot draw from the empty range ({lo!r}, {hi!r}): a bug")
+        hi = lo
+    return float(gen.uniform(lo, hi))
 
 
 def _count(gen: np.random.Generator, span: Tuple[int, int]) -> int:

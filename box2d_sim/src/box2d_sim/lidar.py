@@ -14,11 +14,13 @@ from typing import Tuple
 import numpy as np
 
 __all__ = [
+    "as_float32",
     "beam_angles",
     "circles_ahead",
     "front_facing",
     "ray_circle_ranges",
     "ray_segment_ranges",
+    "scan_geometry",
     "segments_ahead",
 ]
 
@@ -28,12 +30,29 @@ __all__ = [
 _BEHIND_MARGIN = 1e-3
 
 
-def beam_angles(fov: float, beams: int) -> np.ndarray:
-    """LaserScan angles: first beam at -fov/2, last at +fov/2 (angle_max inclusive)."""
+def as_float32(value: float) -> float:
+    """`value` as sensor_msgs/LaserScan carries it (float32), back as a Python float."""
+    return float(np.float32(value))
+
+
+def scan_geometry(fov: float, beams: int) -> Tuple[float, float]:
+    """(angle_min, angle_increment) of a scan: first beam at -fov/2, last at +fov/2.
+
+    Both are rounded to float32, the precision of a LaserScan message, and the beams are cast
+    along exactly these angles: whoever rebuilds the rays from the message (costmap_node, the
+    in-process env, a bag replay) gets the sim's rays to the bit. With the float64 angles, a
+    beam along a cell edge (a laser on the lattice, a wall below it) fell on either side of
+    that edge depending on the transport.
+    """
     if beams < 2:
         raise ValueError("a scan needs at least 2 beams")
-    increment = fov / (beams - 1)
-    return -0.5 * fov + increment * np.arange(beams, dtype=np.float64)
+    return as_float32(-0.5 * fov), as_float32(fov / (beams - 1))
+
+
+def beam_angles(fov: float, beams: int) -> np.ndarray:
+    """LaserScan angles ``angle_min + i * angle_increment`` (angle_max inclusive)."""
+    angle_min, increment = scan_geometry(fov, beams)
+    return angle_min + increment * np.arange(beams, dtype=np.float64)
 
 
 def front_facing(

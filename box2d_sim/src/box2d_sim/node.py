@@ -39,6 +39,7 @@ from box2d_sim import ros_messages as rm
 from box2d_sim.config import load_dataclass
 from box2d_sim.errors import CommandError, ConfigError, ScenarioError, SimError
 from box2d_sim.loaders import load_world
+from box2d_sim.master_watch import exit_when_master_lost
 from box2d_sim.msg import Collision
 from box2d_sim.simulation import Simulation, SimulationConfig, default_world_file
 from box2d_sim.srv import Reset, ResetResponse, Step, StepResponse
@@ -385,6 +386,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         node.sim.world_id,
         node.sim.control_period,
     )
+    lost = exit_when_master_lost("sim_node", lambda text: node._warn_throttled("master", text))
     with contextlib.suppress(rospy.ROSInterruptException):
         node.spin()
-    return 0
+    return 1 if lost else 0

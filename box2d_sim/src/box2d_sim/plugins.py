@@ -18,11 +18,13 @@ from Box2D import b2
 from box2d_sim.config import check, load_dataclass
 from box2d_sim.errors import CommandError, ConfigError, ScenarioError
 from box2d_sim.lidar import (
+    as_float32,
     beam_angles,
     circles_ahead,
     front_facing,
     ray_circle_ranges,
     ray_segment_ranges,
+    scan_geometry,
     segments_ahead,
 )
 
@@ -290,8 +292,12 @@ class Lidar(Plugin):
 
     def __init__(self, name: str, config: LidarConfig) -> None:
         super().__init__(name, config)
+        self._angle_min, self._increment = scan_geometry(config.fov, config.beams)
         self._angles = beam_angles(config.fov, config.beams)
-        self._increment = config.fov / (config.beams - 1)
+        # The range limits as the LaserScan message carries them (float32), for the same
+        # reason as the angles (see lidar.scan_geometry).
+        self._range_min = as_float32(config.range_min)
+        self._range_max = as_float32(config.range_max)
         self._scans = 0
         self._t0 = 0.0
 
@@ -356,13 +362,13 @@ class Lidar(Plugin):
             visible &= segments_ahead(origin, axis, starts, edges)
             all_circles = all_circles[circles_ahead(origin, axis, all_circles)]
         ranges = ray_segment_ranges(
-            origin, cos_a, sin_a, starts[visible], edges[visible], cfg.range_max
+            origin, cos_a, sin_a, starts[visible], edges[visible], self._range_max
         )
         if all_circles.shape[0]:
             np.minimum(
                 ranges,
                 ray_circle_ranges(
-                    origin, cos_a, sin_a, all_circles[:, :2], all_circles[:, 2], cfg.range_max
+                    origin, cos_a, sin_a, all_circles[:, :2], all_circles[:, 2], self._range_max
                 ),
                 out=ranges,
             )
@@ -370,15 +376,15 @@ class Lidar(Plugin):
         if cfg.noise_std > 0:
             # Always one draw per beam, so the stream does not depend on what was hit.
             ranges = ranges + world.rng.normal(0.0, cfg.noise_std, ranges.shape[0])
-        ranges[hit] = np.clip(ranges[hit], cfg.range_min, cfg.range_max)
+        ranges[hit] = np.clip(ranges[hit], self._range_min, self._range_max)
         ranges[~hit] = np.inf
         return LaserReading(
             stamp=world.time,
             frame=cfg.frame,
-            angle_min=float(-0.5 * cfg.fov),
+            angle_min=self._angle_min,
             angle_increment=self._increment,
-            range_min=cfg.range_min,
-            range_max=cfg.range_max,
+            range_min=self._range_min,
+            range_max=self._range_max,
             ranges=ranges.astype(np.float32),
             laser_pose=(lx, ly, lyaw),
         )

@@ -40,6 +40,9 @@ from box2d_sim.world import RobotModel, World
 
 __all__ = [
     "FAMILIES",
+    "MAX_ARENA_SIZE",
+    "MAX_MOVING",
+    "MAX_STATIC",
     "OfficeConfig",
     "PostsConfig",
     "Scenario",
@@ -58,6 +61,24 @@ _WALL_THICKNESS = 0.1
 _CLEARANCE_MARGIN = 0.05
 # Start cells tried per obstacle layout before drawing a new layout.
 _STARTS_PER_LAYOUT = 5
+
+# Limits that keep one request cheap (a ~reset with 2**31 obstacles or a 1e300 m arena would
+# hold the simulator for ever). Failing at the limits costs a few seconds at most.
+MAX_ARENA_SIZE = 50.0
+"""Largest arena side [m]: the path check rasterises it (1000 x 1000 cells at 0.05 m)."""
+MAX_STATIC = 1000
+"""Most static obstacles (clutter): a Box2D world of 11,000 took 0.57 s per step."""
+MAX_MOVING = 100
+"""Most people."""
+MAX_STATIC_COVER = 1.0
+"""Static obstacles' expected footprint (disc estimate) per arena area: more cannot be laid
+out with a free path (measured: 100 in a 5 m arena failed after 5.6 s, 5000 in a 10 m one
+after 41 s)."""
+MAX_MOVING_COVER = 0.25
+"""People's footprint per arena area."""
+MAX_MOVING_FAILURES = 5
+"""Layouts on which the people did not fit before giving up (a denser crowd than the free
+space takes fails on every layout: 100 people in a 5 m arena took 18 s over 200 layouts)."""
 
 
 @dataclass
@@ -104,10 +125,24 @@ def _validate(cfg: ScenarioConfig, model: RobotModel) -> None:
 
     if not (cfg.arena_size > 0 and math.isfinite(cfg.arena_size)):
         fail(f"arena_size must be > 0, got {cfg.arena_size}")
+    if cfg.arena_size > MAX_ARENA_SIZE:
+        fail(f"arena_size {cfg.arena_size:g} m is above the limit of {MAX_ARENA_SIZE:g} m")
     if cfg.num_static < 0:
         fail(f"num_static must be >= 0, got {cfg.num_static}")
     if cfg.num_moving < 0:
         fail(f"num_moving must be >= 0, got {cfg.num_moving}")
+    if cfg.num_static > MAX_STATIC:
+        fail(f"num_static {cfg.num_static} is above the limit of {MAX_STATIC}")
+    if cfg.num_moving > MAX_MOVING:
+        fail(f"num_moving {cfg.num_moving} is above the limit of {MAX_MOVING}")
+    area = cfg.arena_size**2
+    people = cfg.num_moving * math.pi * cfg.moving_radius**2
+    if people > MAX_MOVING_COVER * area:
+        most = int(MAX_MOVING_COVER * area / (math.pi * cfg.moving_radius**2))
+        fail(
+            f"{cfg.num_moving} people of radius {cfg.moving_radius:g} m do not fit a "
+            f"{cfg.arena_size:g} m arena (at most {most})"
+        )
     if cfg.min_goal_distance < 0:
         fail(f"min_goal_distance must be >= 0, got {cfg.min_goal_distance}")
     if cfg.min_goal_distance > cfg.max_goal_distance:
@@ -136,6 +171,15 @@ def _validate(cfg: ScenarioConfig, model: RobotModel) -> None:
             f"a {cfg.arena_size} m arena is too small for min_goal_distance "
             f"{cfg.min_goal_distance} (at most {inner * math.sqrt(2.0):.2f} m fits)"
         )
+    if cfg.family == "clutter":
+        # E[s^2] of a size drawn uniformly in [lo, hi], as discs of that diameter.
+        each = math.pi / 4.0 * (lo * lo + lo * hi + hi * hi) / 3.0
+        if cfg.num_static * each > MAX_STATIC_COVER * area:
+            most = int(MAX_STATIC_COVER * area / each)
+            fail(
+                f"{cfg.num_static} static obstacles of size {lo:g}-{hi:g} m do not fit a "
+                f"{cfg.arena_size:g} m arena with a free path (at most {most})"
+            )
     if cfg.family not in FAMILIES:
         fail(f"family must be one of {', '.join(FAMILIES)}, got {cfg.family!r}")
     if cfg.family != "clutter":
@@ -349,6 +393,7 @@ def generate_scenario(
     layout_seq, world_seq = np.random.SeedSequence(seed).spawn(2)
     gen = np.random.default_rng(layout_seq)
     world_seed = int(world_seq.generate_state(1)[0])
+    people_failures = 0
     for _ in range(cfg.max_attempts):
         layout = None
         if cfg.family == "clutter":
@@ -388,7 +433,14 @@ def generate_scenario(
             )
             try:
                 world.add_plugin(MovingObstacles("moving_obstacles", people))
-            except ScenarioError:
+            except ScenarioError as err:
+                people_failures += 1
+                if people_failures >= MAX_MOVING_FAILURES:
+                    raise ScenarioError(
+                        f"cannot place {cfg.num_moving} people of radius {cfg.moving_radius:g} "
+                        f"m in the free space of a {cfg.arena_size:g} m arena on "
+                        f"{people_failures} layouts ({err})"
+                    ) from None
                 continue
         features = {} if layout is None else layout.features
         return Scenario(world, robot_name, start, goal, _world_id(cfg, seed), features)

@@ -25,9 +25,11 @@ Definitions (the README's bag-evaluation section repeats them for users):
   burst are meaningless; the report says which streams have bursts and which metrics would
   have needed record times.
 * window: a goal (from its message to its action result matched by goal id, else to the
-  next goal, else to the bag end) or a segment (``--segments``: ``whole``, ``START:END,...``
-  in seconds from the bag start, or ``stops:N`` = the moving parts between rests longer
-  than N s). Without goals the whole bag is one segment.
+  next goal, else to the bag end; both ends at the messages' header stamps, placed on the
+  axis like any stream, record times only where a message has no stamp) or a segment
+  (``--segments``: ``whole``, ``START:END,...`` in seconds from the bag start, or
+  ``stops:N`` = the moving parts between rests longer than N s). Without goals the whole
+  bag is one segment.
 * distance (path length): travelled in the odometry frame, which is continuous; positions
   are shown in the global frame (``--global-frame``, default: the goals' frame, else map
   when tf links it, else odom). A localisation correction (the change of the global ->
@@ -35,7 +37,9 @@ Definitions (the README's bag-evaluation section repeats them for users):
   larger than ``--jump-threshold`` are reported as jumps, all of them as a total.
 * goal: transformed into the global frame with the bag's tf at the goal's time.
 * outcome (goals; run_metrics): collision, timeout (longer than ``--time-limit``), success
-  (action result SUCCEEDED, else final distance <= ``--goal-tolerance``), aborted.
+  (action result SUCCEEDED, else final distance <= ``--goal-tolerance``), unfinished (the
+  bag ends before the goal's result, e.g. a salvaged bag: no outcome known, so it is left
+  out of the rates, mean times and BARN score), aborted.
 * collision: a collision message (simulator), or a scan clearance below
   ``--collision-distance`` (default: ``--footprint-radius``) that the robot drove into: it
   moved at least 0.025 m (0.05 m/s) in the 0.5 s before, and the closest return lies ahead
@@ -310,6 +314,8 @@ class GoalMsg:
     goal_id: str
     xy: Tuple[float, float]
     frame: str
+    stamp: float = math.nan
+    """Header stamp (an action goal without one: its goal id's); NaN for none."""
 
 
 @dataclass
@@ -318,6 +324,7 @@ class ResultMsg:
     goal_id: str
     status: int
     text: str
+    stamp: float = math.nan
 
 
 @dataclass
@@ -854,16 +861,21 @@ def read_bag(
             pts = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses])
             plans.append((t, msg.header.frame_id.lstrip("/"), pts.reshape(-1, 2)))
         elif topic == goal_topic:
+            stamp = _stamp(msg.header)
             if goal_kind == "action":
                 target = msg.goal.target_pose
                 goal_id = msg.goal_id.id
+                if not math.isfinite(stamp):
+                    stamp = _time(msg.goal_id.stamp) or math.nan
             else:
                 target, goal_id = msg, f"simple-{len(goals)}"
             xy = (float(target.pose.position.x), float(target.pose.position.y))
-            goals.append(GoalMsg(t, goal_id, xy, target.header.frame_id.lstrip("/")))
+            goals.append(GoalMsg(t, goal_id, xy, target.header.frame_id.lstrip("/"), stamp))
         elif topic == result_topic and goal_kind == "action":
             status = msg.status
-            results.append(ResultMsg(t, status.goal_id.id, int(status.status), status.text))
+            results.append(
+                ResultMsg(t, status.goal_id.id, int(status.status), status.text, _stamp(msg.header))
+            )
         elif topic == names.costmap:
             costmaps.append(_grid(msg, t))
         elif topic == names.updates_topic():
@@ -1063,6 +1075,18 @@ def timebase(data: BagData, names: TopicConfig, cfg: EvalConfig = EvalConfig()) 
             np.array([g[0] for g in grids]),
             np.array([g[1] for g in grids]),
         ),
+        # Goals and results are not periodic: their offsets matter (the windows' ends), bursts
+        # do not.
+        "goal": (
+            data.goal_topic,
+            np.array([g.t for g in data.goals]),
+            np.array([g.stamp for g in data.goals]),
+        ),
+        "result": (
+            _result_topic(data.goal_topic, names) if data.goal_topic else "",
+            np.array([r.t for r in data.results]),
+            np.array([r.stamp for r in data.results]),
+        ),
     }
     streams, notes = {}, []
     for name, (topic, record, stamps) in sources.items():
@@ -1076,7 +1100,9 @@ def timebase(data: BagData, names: TopicConfig, cfg: EvalConfig = EvalConfig()) 
             offset, aligned = float(cfg.clock_offset), True
         else:
             aligned = stamped and abs(offset) > cfg.clock_tolerance
-        bursts, largest, span = detect_bursts(record, stamps)
+        bursts, largest, span = (
+            detect_bursts(record, stamps) if name not in ("goal", "result") else (0, 0, 0.0)
+        )
         streams[name] = StreamClock(
             topic, len(record), stamped, offset, aligned, bursts, largest, 1e3 * span
         )
@@ -1273,24 +1299,40 @@ class Window:
     status: Optional[int] = None
     """Action result status; None without a result (simple goals, bag ended, preempted)."""
     text: str = ""
+    cut_off: bool = False
+    """The bag ends before the goal does (no result, no later goal): its outcome is unknown."""
 
 
-def _goal_windows(data: BagData, tree: TransformTree, frame: str) -> Tuple[List[Window], List[str]]:
-    results = {r.goal_id: r for r in data.results}
+def _goal_windows(
+    data: BagData, tree: TransformTree, frame: str, tb: TimeBase
+) -> Tuple[List[Window], List[str]]:
+    """One window per goal, from the goal's header stamp to its result's: the times the
+    client and the planner gave them, not when the recorder got them (which may be later by
+    any transport delay, while the robot moves on)."""
+    starts = tb.axis(
+        "goal", np.array([g.stamp for g in data.goals]), np.array([g.t for g in data.goals])
+    )
+    ends = tb.axis(
+        "result", np.array([r.stamp for r in data.results]), np.array([r.t for r in data.results])
+    )
+    results = {r.goal_id: (r, float(t)) for r, t in zip(data.results, ends)}
+    order = np.argsort(starts, kind="stable")
+    goals = [(data.goals[k], float(starts[k])) for k in order]
     out, notes = [], []
-    for i, goal in enumerate(data.goals):
-        next_start = data.goals[i + 1].t if i + 1 < len(data.goals) else data.end
-        result = results.get(goal.goal_id)
-        if result is not None and result.t <= next_start + 1e-9:
-            end, status, text = result.t, result.status, result.text
-        elif i + 1 < len(data.goals):
+    for i, (goal, t_goal) in enumerate(goals):
+        next_start = goals[i + 1][1] if i + 1 < len(goals) else data.end
+        result, t_result = results.get(goal.goal_id, (None, math.nan))
+        cut_off = False
+        if result is not None and t_result <= next_start + 1e-9:
+            end, status, text = t_result, result.status, result.text
+        elif i + 1 < len(goals):
             end, status, text = next_start, None, "preempted by the next goal"
         else:
-            end, status, text = data.end, None, "bag ended"
+            end, status, text, cut_off = data.end, None, "bag ended", True
         xy = goal.xy
         source = goal.frame or frame
         if source != frame:
-            link = tree.lookup(frame, source, np.array([goal.t]))
+            link = tree.lookup(frame, source, np.array([t_goal]))
             if link is None:
                 notes.append(
                     f"goal {i}: no tf {frame} -> {source}: its position is taken as {frame}"
@@ -1298,7 +1340,8 @@ def _goal_windows(data: BagData, tree: TransformTree, frame: str) -> Tuple[List[
             else:
                 p = compose(link, np.array([[xy[0], xy[1], 0.0]]))[0]
                 xy = (float(p[0]), float(p[1]))
-        out.append(Window(i, "goal", goal.t, end, xy, source, goal.goal_id, status, text))
+        window = Window(i, "goal", t_goal, end, xy, source, goal.goal_id, status, text, cut_off)
+        out.append(window)
     return out, notes
 
 
@@ -1342,13 +1385,18 @@ def _parse_segments(spec: str) -> List[Tuple[Optional[float], Optional[float]]]:
 
 
 def windows(
-    data: BagData, traj: Trajectory, tree: TransformTree, cfg: EvalConfig = EvalConfig()
+    data: BagData,
+    traj: Trajectory,
+    tree: TransformTree,
+    cfg: EvalConfig = EvalConfig(),
+    tb: Optional[TimeBase] = None,
 ) -> Tuple[List[Window], List[str]]:
-    """Goals (segments `auto` with goals) or segments; notes say which and why."""
+    """Goals (segments `auto` with goals) or segments; notes say which and why. `tb`: the
+    goals' and results' clocks (None: their stamps as they are)."""
     spec = cfg.segments.strip()
     if spec == "auto":
         if data.goals:
-            return _goal_windows(data, tree, traj.frame)
+            return _goal_windows(data, tree, traj.frame, tb or TimeBase({}, []))
         why = data.missing.get("goal", "no goals")
         spec = "whole"
         notes = [f"no goals ({why}): the whole bag is one segment (see --segments)"]
@@ -1731,13 +1779,17 @@ def window_metrics(window: Window, ctx: Context) -> WindowMetrics:
             window.status == SUCCEEDED if window.status is not None else final <= cfg.goal_tolerance
         )
         hits_known = n_collisions if math.isfinite(n_collisions) else 0
-        outcome = goal_outcome(reached, hits_known, duration > cfg.time_limit)
+        outcome = goal_outcome(
+            reached, hits_known, duration > cfg.time_limit, finished=not window.cut_off
+        )
         name = GOAL_STATUS_NAMES.get(window.status, "") if window.status is not None else ""
         status = (f"{name}: {window.text}" if name else window.text).strip(": ")
         if not math.isfinite(n_collisions):
             status += " (collisions not measured)"
         speed = cfg.max_speed if cfg.max_speed is not None else ctx.top_speed
-        if speed and math.isfinite(speed) and speed > 0:
+        if outcome == "unfinished":
+            na["barn_score"] = "unfinished: the bag ends before the goal does"
+        elif speed and math.isfinite(speed) and speed > 0:
             barn = barn_score(
                 goal_success(reached, hits_known, duration > cfg.time_limit),
                 reference,
@@ -1812,7 +1864,10 @@ def summarize(rows: Sequence[WindowMetrics]) -> Dict[str, Any]:
     goals = [r for r in rows if r.kind == "goal"]
     n = len(rows)
     out: Dict[str, Any] = {"windows": n, "kind": "goals" if goals else "segments"}
+    na: Dict[str, str] = {}
     if goals:
+        # A goal the bag cut off has no outcome: rates and mean times are over the others.
+        finished = [g for g in goals if g.outcome != "unfinished"]
         views = [
             _GoalView(
                 g.success,
@@ -1820,12 +1875,17 @@ def summarize(rows: Sequence[WindowMetrics]) -> Dict[str, Any]:
                 g.path_length_m,
                 int(g.collisions) if math.isfinite(g.collisions) else 0,
             )
-            for g in goals
+            for g in finished
         ]
         shared = summarize_goals(views)
         out.update(shared)
+        out["unfinished"] = len(goals) - len(finished)
         for outcome in ("collision", "timeout", "aborted"):
-            out[f"{outcome}_rate"] = sum(g.outcome == outcome for g in goals) / len(goals)
+            rate = sum(g.outcome == outcome for g in finished) / len(finished) if finished else None
+            out[f"{outcome}_rate"] = rate
+        if not finished:
+            for key in ("success_rate", "collision_rate", "timeout_rate", "aborted_rate"):
+                na[key] = "every goal is unfinished (the bag ends before its result)"
     duration = float(sum(r.duration_s for r in rows))
     total = float(sum(r.path_length_m for r in rows))
     clearances = [r.min_clearance_m for r in rows if math.isfinite(r.min_clearance_m)]
@@ -1847,7 +1907,6 @@ def summarize(rows: Sequence[WindowMetrics]) -> Dict[str, Any]:
         loc_correction_m=float(sum(r.loc_correction_m for r in rows)),
         barn_score=_nanmean([r.barn_score for r in rows]),
     )
-    na = {}
     for key in {k for r in rows for k in r.na}:
         reasons = [r.na[key] for r in rows if key in r.na]
         if len(reasons) == n:
@@ -1880,7 +1939,7 @@ def prepare(data: BagData, names: TopicConfig, cfg: EvalConfig = EvalConfig()) -
 
 def evaluate(data: BagData, names: TopicConfig, cfg: EvalConfig = EvalConfig()) -> Dict[str, Any]:
     ctx = prepare(data, names, cfg)
-    spans, window_notes = windows(data, ctx.traj, ctx.tree, cfg)
+    spans, window_notes = windows(data, ctx.traj, ctx.tree, cfg, ctx.tb)
     rows = [window_metrics(w, ctx) for w in spans]
     notes = data.notes + ctx.tb.notes + ctx.traj.notes + window_notes
     for role in ("cmd_vel", "scan"):
@@ -2106,6 +2165,7 @@ _ROWS = [
     ("collision_rate", "collision rate", "{:.2f}", True),
     ("timeout_rate", "timeout rate", "{:.2f}", True),
     ("aborted_rate", "aborted rate", "{:.2f}", True),
+    ("unfinished", "unfinished (bag ended first)", "{:.0f}", True),
     ("mean_time_s", "mean time (s)", "{:.2f}", True),
     ("mean_success_time_s", "mean time, successes (s)", "{:.2f}", True),
     ("duration_s", "duration (s)", "{:.2f}", False),
@@ -2899,7 +2959,7 @@ def run(args: argparse.Namespace, out=None) -> Dict[str, Dict[str, Any]]:
         result = evaluate(data, names, cfg)
         if core is not None:
             ctx = result["context"]
-            spans, _ = windows(data, ctx.traj, ctx.tree, replace(cfg, segments="auto"))
+            spans, _ = windows(data, ctx.traj, ctx.tree, replace(cfg, segments="auto"), ctx.tb)
             rows = replay(core, ctx, spans)
             result["replay"] = replay_summary(rows)
             steps += [{"bag": label, **r} for r in rows]

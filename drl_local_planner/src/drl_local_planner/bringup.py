@@ -469,6 +469,9 @@ class _Options:
     setup_timeout: float
     planner_command: Optional[List[str]]
     costmap_command: Optional[List[str]]
+    monitor: Any = None
+    """Told when the graph is up (`start(group)`), after each goal (`goal_done(result)`) and
+    at the end (`stop()`), in the rospy process that drives the goals (tools/soak.py)."""
 
 
 def _parse_options(argv: List[str]) -> _Options:
@@ -810,6 +813,8 @@ def _drive(opts: _Options, group: ProcessGroup) -> Dict[str, Any]:
                 flush=True,
             )
         _settle(group, SETTLE_S)
+        if opts.monitor is not None:
+            opts.monitor.start(group)
         start = observer.last_position() or (1.0, 1.0)
         run["start"] = start
         yaws = goal_yaws(start, opts.goals)
@@ -825,7 +830,11 @@ def _drive(opts: _Options, group: ProcessGroup) -> Dict[str, Any]:
             )
             run["results"].append(result)
             print(format_goal_line(result, len(opts.goals)), flush=True)
+            if opts.monitor is not None:
+                opts.monitor.goal_done(result)
     finally:
+        if opts.monitor is not None:
+            opts.monitor.stop()
         with contextlib.suppress(Exception):
             client.cancel_all_goals()
         observer.close()
@@ -946,10 +955,13 @@ def _check_bag(output: Path, code: Optional[int]) -> None:
         )
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: Optional[List[str]] = None, monitor: Any = None) -> int:
+    """The command line; `monitor` (see _Options.monitor) is for programs that run bringup
+    in-process and measure the graph while it drives (tools/soak.py)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         opts = _parse_options(argv)
     except SystemExit as exc:  # argparse: --help or a usage error (message already printed)
         return int(exc.code or 0) if isinstance(exc.code, int) else 2
+    opts.monitor = monitor
     return run(opts)

@@ -511,6 +511,24 @@ class LocalCostmap:
         self._cell_oy += dy
         return True
 
+    def retuned(self, config: CostmapConfig) -> LocalCostmap:
+        """This costmap under `config` (dynamic reconfigure): with the same window (size,
+        resolution, unknown tracking) the obstacle layer and the origin carry over and the
+        costs are inflated anew, as costmap_2d re-inflates; another window starts empty, as
+        costmap_2d's resize does."""
+        fresh = LocalCostmap(config)
+        same_window = (
+            fresh.width == self.width
+            and fresh.height == self.height
+            and fresh.resolution == self.resolution
+            and fresh._default == self._default
+        )
+        if same_window:
+            fresh._obstacles = self._obstacles.copy()
+            fresh._cell_ox, fresh._cell_oy = self._cell_ox, self._cell_oy
+            fresh.compute_costs()
+        return fresh
+
     def reset(self) -> None:
         """Forget every observation (the window stays where it is)."""
         self._obstacles.fill(self._default)

@@ -34,6 +34,12 @@ Update policy (event-driven, so the lock-step training bridge sees one costmap p
   buffer. A scan stamped a little before the last one of its sensor (out of order) is dropped
   and counted; it never wipes the grid.
 * ``move_base/local_costmap/footprint`` (PolygonStamped in ``robot_base_frame``), latched.
+* A robot's costmap_2d YAML (``~costmap_yaml``, or loaded with rosparam under
+  ``~local_costmap/`` or straight into ``~``) maps onto these parameters
+  (``costmap2d_params``): known keys map, the others are named in a warning.
+* dynamic_reconfigure (``cfg/Costmap.cfg``): size, resolution, footprint, inflation, ranges,
+  tf tolerance, sensor timeout, each change checked as at start; a new size or resolution
+  starts the grid afresh, the other changes keep the obstacles seen so far.
 
 Malformed scans (see ``ros_grid.scan_from_msg``) are rejected with a throttled warning; no
 exception escapes a callback.
@@ -47,7 +53,7 @@ import math
 import sys
 import threading
 import time
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 import rospy
@@ -59,7 +65,9 @@ from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Empty, EmptyResponse
 
 from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.master_watch import exit_when_master_lost
 from box2d_sim.pose2d import pose2d_from_transform
+from drl_local_planner.cfg import CostmapConfig as CostmapReconfigure
 from drl_local_planner.costmap import (
     CostmapConfig,
     CostmapError,
@@ -67,10 +75,20 @@ from drl_local_planner.costmap import (
     ScanInput,
     grid_update_region,
 )
+from drl_local_planner.costmap2d_params import node_params, parse_footprint
+from drl_local_planner.reconfigure_server import ReconfigureServer, log_changes
 from drl_local_planner.ros_grid import ScanError, grid_to_msg, scan_from_msg, update_to_msg
 from drl_local_planner.ros_time import StaticKeepingBuffer
 
-__all__ = ["CostmapNode", "CostmapNodeParams", "main"]
+__all__ = [
+    "RECONFIGURABLE",
+    "CostmapNode",
+    "CostmapNodeParams",
+    "main",
+    "params_from",
+    "reconfigurable_values",
+    "reconfigure_params",
+]
 
 # How long (wall seconds) a scan callback waits for tf at the scan's stamp before falling back
 # to the newest transform; short, because the transform is normally already there.
@@ -156,6 +174,71 @@ class CostmapNodeParams:
         except CostmapError as exc:
             text = str(exc).replace("width_m", "width").replace("height_m", "height")
             raise ConfigError(f"~{text}") from None
+
+
+RECONFIGURABLE = (
+    "width",
+    "height",
+    "resolution",
+    "robot_radius",
+    "footprint",
+    "inflation_radius",
+    "cost_scaling_factor",
+    "obstacle_range",
+    "raytrace_range",
+    "transform_tolerance",
+    "sensor_timeout",
+)
+"""What dynamic_reconfigure may change while the node runs (``cfg/Costmap.cfg``); the
+sensors, frames, ``publish_frequency`` and ``track_unknown_space`` are read once at start."""
+
+
+def params_from(private: Mapping[str, Any]) -> Tuple[CostmapNodeParams, List[str]]:
+    """The node's parameters from its private namespace (``~costmap_yaml`` files,
+    ``~local_costmap/``, its own names; see ``costmap2d_params.node_params``) and the
+    warnings to log. ConfigError names the key, and the file it is in."""
+
+    def check(values: Dict[str, Any], where: str) -> None:
+        try:
+            load_dataclass(CostmapNodeParams, values, where="~")
+        except ConfigError as err:
+            text = str(err)
+            raise ConfigError(where + (text[1:] if text.startswith("~") else text)) from None
+
+    values, warnings = node_params(private, check=check)
+    return load_dataclass(CostmapNodeParams, values, where="~"), warnings
+
+
+def reconfigurable_values(params: CostmapNodeParams) -> Dict[str, Any]:
+    """The reconfigurable parameters as dynamic_reconfigure carries them (the footprint as
+    costmap_2d's string, empty for a round robot)."""
+    values = {name: getattr(params, name) for name in RECONFIGURABLE}
+    values["footprint"] = str(params.footprint) if params.footprint else ""
+    return values
+
+
+def reconfigure_params(
+    params: CostmapNodeParams, changes: Mapping[str, Any]
+) -> Tuple[CostmapNodeParams, Dict[str, str]]:
+    """`params` with `changes` applied one by one, each checked as at start: (new parameters,
+    name -> why for each refused change, which keeps its old value)."""
+    refused: Dict[str, str] = {}
+    current = params
+    for name, value in changes.items():
+        if name not in RECONFIGURABLE:
+            refused[name] = f"~{name}: read once at start, not reconfigurable"
+            continue
+        try:
+            if name == "footprint":
+                value = parse_footprint(value, "~footprint")
+            if value == getattr(current, name):
+                continue
+            values = dataclasses.asdict(current)
+            values[name] = value
+            current = load_dataclass(CostmapNodeParams, values, where="~")
+        except ConfigError as err:
+            refused[name] = str(err)
+    return current, refused
 
 
 class TransformError(Exception):
@@ -253,13 +336,34 @@ class CostmapNode:
         ]
         # move_base's clear_costmaps: forget every obstacle (e.g. after a teleport/reset).
         self._clear_srv = rospy.Service("~clear_costmaps", Empty, self._on_clear)
+        self.reconfigure_server = ReconfigureServer(
+            CostmapReconfigure,
+            lambda: reconfigurable_values(self.params),
+            self._on_reconfigure,
+            "costmap_node",
+        )
         self._timer = None
         if params.publish_frequency > 0.0:
+            # reset: a stock rospy.Timer's thread dies when ROS time jumps back (a simulator
+            # restart) and the grid would never be published again.
             self._timer = rospy.Timer(
-                rospy.Duration(1.0 / params.publish_frequency), self._on_timer
+                rospy.Duration(1.0 / params.publish_frequency), self._on_timer, reset=True
             )
 
     # --- callbacks ---------------------------------------------------------------------------
+
+    def _on_reconfigure(self, changes: Mapping[str, Any]) -> Dict[str, str]:
+        with self._lock:
+            old = self.params
+            new, refused = reconfigure_params(old, changes)
+            if new is not old:
+                config = new.costmap_config()
+                self.costmap = self.costmap.retuned(config)
+                self.params, self.config = new, config
+                if (new.footprint, new.robot_radius) != (old.footprint, old.robot_radius):
+                    self._publish_footprint()
+        log_changes("costmap_node", old, new, RECONFIGURABLE)
+        return refused
 
     def _on_clear(self, _request) -> EmptyResponse:
         with self._lock:
@@ -441,19 +545,20 @@ class CostmapNode:
             rospy.logwarn(text)
 
 
-def read_params() -> CostmapNodeParams:
-    params = rospy.get_param("~", {})
-    return load_dataclass(CostmapNodeParams, params, where="~")
+def read_params() -> Tuple[CostmapNodeParams, List[str]]:
+    return params_from(rospy.get_param("~", {}))
 
 
 def main(argv: Optional[List[str]] = None) -> int:
     rospy.init_node("costmap", argv=argv if argv is not None else sys.argv)
     try:
-        params = read_params()
+        params, warnings = read_params()
         node = CostmapNode(params)
     except ConfigError as err:
         rospy.logfatal("costmap_node: %s", err)
         return 2
+    for warning in warnings:
+        rospy.logwarn("costmap_node: %s", warning)
     rospy.loginfo(
         "costmap_node up: %s, %gx%g m at %g m in %s, sensors %s",
         "event-driven" if params.publish_frequency == 0.0 else f"{params.publish_frequency} Hz",
@@ -463,6 +568,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         node.global_frame,
         ", ".join(rospy.resolve_name(s) for s in params.sensors),
     )
+    # planner_node stops the robot on the costmap that then stops coming.
+    lost = exit_when_master_lost("costmap_node", lambda text: node._warn("master", text))
     with contextlib.suppress(rospy.ROSInterruptException):
         rospy.spin()
-    return 0
+    return 1 if lost else 0

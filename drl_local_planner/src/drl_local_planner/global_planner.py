@@ -300,8 +300,10 @@ def plan_path(
     h, w = obstacles.shape
 
     def to_cell(x: float, y: float) -> Optional[Tuple[int, int]]:
-        mx = math.floor((x - ox) / resolution)
-        my = math.floor((y - oy) / resolution)
+        fx, fy = (x - ox) / resolution, (y - oy) / resolution
+        if not (math.isfinite(fx) and math.isfinite(fy)):  # 1e308 m away: off any map
+            return None
+        mx, my = math.floor(fx), math.floor(fy)
         return (mx, my) if 0 <= mx < w and 0 <= my < h else None
 
     start_cell = to_cell(sx, sy)

@@ -189,15 +189,25 @@ def make_local_planner(
     ``model``: the checkpoint for ``d3qn`` (default: the shipped ``models/d3qn.pt``) and
     ``ppo`` (default: the shipped ``models/ppo_scan.pt``); DWA and VFH take none.
     ``planner_options``: config fields of the DWA / VFH planner (``DWAConfig``,
-    ``VFHConfig``), e.g. ``robot_radius``. Raises ValueError naming what is wrong.
+    ``VFHConfig``), e.g. ``robot_radius``; for ``d3qn``, ``turn_hysteresis`` and ``bf16``
+    (a bfloat16 copy of the network, ``q_policy.QPolicy``; torch only, off by default). Raises
+    ValueError naming what is wrong.
     """
     layer = SafetyLayer(safety)
     if kind == "d3qn":
         from drl_local_planner.d3qn_planner import D3QNPlanner
 
+        hysteresis = float(planner_options.pop("turn_hysteresis", 0.0))
+        bf16 = planner_options.pop("bf16", False)
+        if not isinstance(bf16, bool):
+            raise ValueError(f"bf16 must be true or false, got {bf16!r}")
         _no_options(kind, planner_options)
         planner: LocalPlanner = D3QNPlanner.from_checkpoint(
-            model or default_model_file("d3qn"), backend=backend, num_threads=num_threads
+            model or default_model_file("d3qn"),
+            backend=backend,
+            num_threads=num_threads,
+            turn_hysteresis=hysteresis,
+            bf16=bf16,
         )
     elif kind == "ppo":
         from drl_local_planner.ppo_policy import PPOPlanner

@@ -108,6 +108,10 @@ class ObservationConfig:
     """Value the footprint is drawn with (in [0, 1]); cells keep a larger cost."""
     unknown_value: float = 0.0
     """Value of unknown cells (-1) and of everything outside the grid (in [0, 1])."""
+    visible_local_goal: bool = False
+    """Pull the local goal back along the path to the last point the robot can see: the
+    straight line to it crosses no lethal cell of the costmap. Without it, a path that wraps
+    around a thin wall puts the goal 2 m of arc on, just behind the wall."""
 
     def __post_init__(self) -> None:
         if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)):
@@ -118,6 +122,11 @@ class ObservationConfig:
             raise ObservationError(f"history must be an integer, got {self.history!r}")
         if self.history < 1:
             raise ObservationError(f"history must be >= 1, got {self.history}")
+        if not isinstance(self.visible_local_goal, (bool, np.bool_)):
+            raise ObservationError(
+                f"visible_local_goal must be true or false, got {self.visible_local_goal!r}"
+            )
+        object.__setattr__(self, "visible_local_goal", bool(self.visible_local_goal))
         object.__setattr__(self, "size", int(self.size))
         object.__setattr__(self, "history", int(self.history))
         for name in ("resolution", "lookahead", "footprint_radius"):
@@ -174,6 +183,9 @@ class Observation:
 
 
 # --------------------------------------------------------------------------- geometry
+
+LETHAL_OCCUPANCY = 100
+"""OccupancyGrid value of a lethal cell (costmap_2d's 254); 99 is the inscribed zone."""
 
 
 def point_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
@@ -356,12 +368,64 @@ class _PathGeometry:
         self.lengths = np.hypot(self.delta[:, 0], self.delta[:, 1])
 
 
+class _LineOfSight:
+    """Which straight lines from the robot cross a lethal cell of a costmap grid.
+
+    Lines are sampled every half cell, so no cell a line passes through by more than a sliver
+    is missed; cells outside the grid count as free (as unknown space does in the maps).
+    """
+
+    __slots__ = ("grid", "origin", "resolution")
+
+    def __init__(self, grid: np.ndarray, resolution: float, origin: np.ndarray) -> None:
+        self.grid, self.resolution, self.origin = grid, resolution, origin
+
+    def clear(self, start: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(M,) bool: the segment start -> ends[i] crosses no lethal cell."""
+        ends = np.atleast_2d(ends)
+        longest = float(np.max(np.hypot(*(ends - start).T), initial=0.0))
+        n = max(2, math.ceil(longest / (0.5 * self.resolution)) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        pts = start + (ends - start)[:, None, :] * t[None, :, None]  # (M, n, 2)
+        cells = np.floor((pts - self.origin) / self.resolution).astype(np.int64)
+        h, w = self.grid.shape
+        inside = (cells[..., 0] >= 0) & (cells[..., 0] < w) & (cells[..., 1] >= 0)
+        inside &= cells[..., 1] < h
+        lethal = np.zeros(inside.shape, dtype=bool)
+        lethal[inside] = self.grid[cells[..., 1][inside], cells[..., 0][inside]] >= LETHAL_OCCUPANCY
+        return ~lethal.any(axis=1)
+
+    def last_visible(self, start: np.ndarray, arc: np.ndarray) -> Optional[np.ndarray]:
+        """The farthest point of ``arc`` (points in path order) before the path first goes out
+        of sight; None when even its first point is hidden."""
+        visible = self.clear(start, arc)
+        if visible.all():
+            return arc[-1]
+        hidden = int(np.argmin(visible))
+        if hidden == 0:
+            return None
+        # Between the last visible vertex and the first hidden one the path is straight:
+        # bisect it, so a sparse plan does not pull the goal back by a whole segment.
+        seen, lost = arc[hidden - 1], arc[hidden]
+        lo, hi = 0.0, 1.0
+        for _ in range(8):
+            mid = 0.5 * (lo + hi)
+            if self.clear(start, seen + mid * (lost - seen))[0]:
+                lo = mid
+            else:
+                hi = mid
+        return seen + lo * (lost - seen)
+
+
 def _local_goal(
     path: np.ndarray,
     pose: np.ndarray,
     lookahead: float,
     geometry: Optional[_PathGeometry] = None,
+    sight: Optional[_LineOfSight] = None,
 ) -> Tuple[float, float]:
+    """See :func:`local_goal`; with ``sight``, the goal is the last point of the path within
+    ``lookahead`` of arc that the robot sees (ObservationConfig.visible_local_goal)."""
     pos = pose[:2]
     if path.shape[0] == 1:
         target = path[0]
@@ -384,12 +448,19 @@ def _local_goal(
         j = int(np.searchsorted(cum, lookahead, side="left"))
         if j >= path.shape[0] - k:
             target = path[-1]
+            arc = np.vstack([first, path[k + 1 :]])
         elif j == 0:
             target = first
+            arc = first[None, :]
         else:
             f = (lookahead - cum[j - 1]) / seg[j - 1]
             before = first if j == 1 else path[k + j - 1]
             target = before + f * (path[k + j] - before)
+            arc = np.vstack([first, path[k + 1 : k + j], target])
+        if sight is not None:
+            visible = sight.last_visible(pos, arc)
+            if visible is not None:  # else nothing of it is in sight: keep the arc's goal
+                target = visible
     dx, dy = float(target[0] - pos[0]), float(target[1] - pos[1])
     cos = math.cos(pose[2])
     sin = math.sin(pose[2])
@@ -469,7 +540,8 @@ class ObservationBuilder:
         waypoints, geometry = self._checked_path(path)
 
         frame = _egocentric(arr, res, origin, pose, self.cfg, self._lut, self._footprint)
-        gx, gy = _local_goal(waypoints, pose, self.cfg.lookahead, geometry)
+        sight = _LineOfSight(arr, res, origin) if self.cfg.visible_local_goal else None
+        gx, gy = _local_goal(waypoints, pose, self.cfg.lookahead, geometry, sight)
         if not self._frames:
             for _ in range(self.cfg.history):
                 self._frames.append(frame)

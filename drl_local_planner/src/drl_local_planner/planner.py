@@ -161,10 +161,16 @@ class ReplanSchedule:
     """
 
     def __init__(self, frequency: float, start_time: float) -> None:
+        self.period = math.inf
+        self.set_frequency(frequency)
+        self.last = float(start_time)
+
+    def set_frequency(self, frequency: float) -> None:
+        """Replan at ``frequency`` from now on (dynamic reconfigure); the next replan is one
+        new period after the last one."""
         if not (math.isfinite(frequency) and frequency >= 0.0):
             raise ValueError(f"planner frequency must be finite and >= 0, got {frequency}")
         self.period = 1.0 / frequency if frequency > 0 else math.inf
-        self.last = float(start_time)
 
     def due(self, now: float) -> bool:
         """True when a replan is due at ``now`` (and counts it as done)."""
@@ -235,8 +241,11 @@ def nearest_free_point(
 
     arr = np.asarray(grid).astype(np.int16)
     res = float(resolution)
-    mx = math.floor((float(point[0]) - float(origin[0])) / res)
-    my = math.floor((float(point[1]) - float(origin[1])) / res)
+    fx = (float(point[0]) - float(origin[0])) / res
+    fy = (float(point[1]) - float(origin[1])) / res
+    if not (math.isfinite(fx) and math.isfinite(fy)):  # 1e308 m away: off any map
+        return None
+    mx, my = math.floor(fx), math.floor(fy)
     if not (0 <= mx < arr.shape[1] and 0 <= my < arr.shape[0]):
         return None
     reach = math.ceil((max_distance + robot_radius) / res) + 1

@@ -16,6 +16,11 @@ so a user can A/B them on their own robot through the same action server and top
   `~observation` (the policy input as an image) and `~cycle_stats`.
 - zero twist on success, abort, preemption, shutdown, and every cycle whose inputs are stale
   or malformed (RELIABILITY.md rows 1-5).
+- a restarted master no longer knows the node (rospy registers once): zero twist, the goal
+  aborted with that reason, exit status 1 for a supervisor to start the node again.
+- dynamic_reconfigure (``cfg/Planner.cfg``): limits, stop zone, tolerances, patience,
+  replanning and oscillation settings while running, each change checked as at start
+  (``planner_config.reconfigure``); the current goal gets them from its next cycle.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import sys
 import threading
 import time
 from dataclasses import asdict
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import actionlib
 import numpy as np
@@ -39,9 +44,11 @@ from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from box2d_sim.config import ConfigError, load_dataclass
+from box2d_sim.config import ConfigError
+from box2d_sim.master_watch import start_master_watch
 from box2d_sim.pose2d import pose2d_from_transform
 from drl_local_planner import ros_grid
+from drl_local_planner.cfg import PlannerConfig
 from drl_local_planner.checkpoint import CheckpointError
 from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.local_planner import (
@@ -63,11 +70,17 @@ from drl_local_planner.planner import (
     turn_to_yaw,
 )
 from drl_local_planner.planner_config import (
+    RECONFIGURABLE,
     PlannerNodeConfig,
     build_planner,
     goal_monitor,
+    load_config,
+    reconfigure,
     recovery_config,
+    retune_goal,
+    retune_planner,
 )
+from drl_local_planner.reconfigure_server import ReconfigureServer, log_changes
 from drl_local_planner.recovery import GoalRecovery
 from drl_local_planner.ros_time import (
     StaticKeepingBuffer,
@@ -175,6 +188,11 @@ class PlannerNode:
         self.recovery_cfg = recovery_config(cfg)
         # Per goal (the action thread's): the recovery sequence and the oscillation check.
         self._recovery = GoalRecovery(self.recovery_cfg, self.period)
+        # The running goal's bookkeeping, for dynamic_reconfigure to retune; this lock orders
+        # a reconfiguration against a goal's start (which reads self.cfg).
+        self._monitor: Optional[GoalMonitor] = None
+        self._replan: Optional[ReplanSchedule] = None
+        self._cfg_lock = threading.Lock()
 
         self._lock = threading.Lock()
         self._new_costmap = threading.Condition(self._lock)
@@ -196,6 +214,8 @@ class PlannerNode:
         self._sim_time = not rospy.rostime.is_wallclock()
         self._clock = ClockWatchdog(cfg.clock_timeout)
         self._time_shift = 0.0  # backward jumps since the goal loop last looked
+        # Set once the master no longer knows this node (restarted): stop, abort, exit.
+        self.master_lost: Optional[str] = None
 
         self.tf_buffer = StaticKeepingBuffer(cache_time=rospy.Duration(10.0))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
@@ -251,11 +271,55 @@ class PlannerNode:
 
         rospy.Service("move_base/make_plan", GetPlan, self._on_make_plan)
         rospy.Service("move_base/clear_costmaps", Empty, self._on_clear_costmaps)
-        self.server.start()
         make_action_server_survive_time_jumps(self.server.action_server)
+        self.server.start()
         self._goal_client = QuietSimpleActionClient("move_base", MoveBaseAction)
         rospy.Subscriber("move_base_simple/goal", PoseStamped, self._on_simple_goal, queue_size=1)
         rospy.on_shutdown(self._publish_zero)
+        self._watch_master()
+        self.reconfigure_server = ReconfigureServer(
+            PlannerConfig, self._reconfigurable_values, self._on_reconfigure, "planner_node"
+        )
+
+    # --- dynamic_reconfigure -----------------------------------------------------------------
+
+    def _reconfigurable_values(self) -> Dict[str, Any]:
+        return {name: getattr(self.cfg, name) for name in RECONFIGURABLE}
+
+    def _on_reconfigure(self, changes: Mapping[str, Any]) -> Dict[str, str]:
+        """Check `changes` as at start and apply the good ones to the planner, the safety
+        layer and the running goal; name -> why for the refused ones."""
+        with self._cfg_lock:
+            old = self.cfg
+            new, refused = reconfigure(old, changes)
+            if new is not old:
+                retune_planner(self.core, new)
+                self.recovery_cfg = recovery_config(new)
+                retune_goal(new, self._monitor, self._replan, self._recovery)
+                self.cfg = new
+        log_changes("planner_node", old, new, RECONFIGURABLE)
+        return refused
+
+    # --- the master --------------------------------------------------------------------------
+
+    def _watch_master(self) -> None:
+        """Once a second (wall time): does the master still know this node? When it was
+        restarted it does not, and never will (rospy registers once): the robot stops, the
+        goal is aborted with the reason and the node exits, for a supervisor (roslaunch
+        respawn, systemd) to start it again on the new master."""
+        start_master_watch(self._on_master_lost, lambda text: self._warn("master", text))
+
+    def _on_master_lost(self, reason: str) -> None:
+        rospy.logfatal("planner_node: %s: robot stopped, goal aborted, exiting", reason)
+        with self._lock:
+            self.master_lost = reason
+            self._new_costmap.notify_all()
+        self._publish_zero()
+        deadline = time.monotonic() + 2.0
+        while self.server.is_active() and time.monotonic() < deadline:
+            time.sleep(0.02)  # the goal loop aborts the goal with the reason
+        self._publish_zero()
+        rospy.signal_shutdown(reason)
 
     # --- inputs ------------------------------------------------------------------------------
 
@@ -392,7 +456,9 @@ class PlannerNode:
     def _input_fault(self) -> Optional[str]:
         """Why no input can be trusted this cycle, whatever the stamps say, or None: the sim
         clock stopped (wall time), or the publisher of an input is gone (a crashed node: its
-        last message would stay 'fresh' for a whole timeout)."""
+        last message would stay 'fresh' for a whole timeout), or the master lost this node."""
+        if self.master_lost:
+            return self.master_lost
         if self._sim_time:
             if _links(self._clock_sub) == 0:
                 return "no /clock publisher connected (simulator gone?)"
@@ -430,6 +496,10 @@ class PlannerNode:
             try:
                 transform = self.tf_buffer.lookup_transform_core(target, source, self._latest)
                 break
+            except ValueError as err:  # a frame name tf2 cannot take (an embedded NUL)
+                raise tf2_ros.InvalidArgumentException(
+                    f"frame {source!r} or {target!r}: {err}"
+                ) from None
             except tf2_ros.TransformException:
                 if time.monotonic() >= deadline or rospy.is_shutdown():
                     raise
@@ -631,13 +701,19 @@ class PlannerNode:
         self._publish_path(path)
         self.core.reset(goal_xy, path)
         now = rospy.get_time()
-        monitor = goal_monitor(self.cfg, goal_xy, now, goal_yaw=goal_pose[2])
-        replan = ReplanSchedule(self.cfg.planner_frequency, now)
+        with self._cfg_lock:
+            monitor = goal_monitor(self.cfg, goal_xy, now, goal_yaw=goal_pose[2])
+            replan = ReplanSchedule(self.cfg.planner_frequency, now)
+            self._recovery = GoalRecovery(self.recovery_cfg, self.period)
+            self._monitor, self._replan = monitor, replan
         with self._lock:
             self._time_shift = 0.0
-        self._recovery = GoalRecovery(self.recovery_cfg, self.period)
         rospy.loginfo("new goal (%.2f, %.2f) in %s", goal_xy[0], goal_xy[1], self.cfg.global_frame)
         while not rospy.is_shutdown():
+            if self.master_lost:
+                self._publish_zero()
+                self.server.set_aborted(result, self.master_lost)
+                return
             if self.server.is_preempt_requested():
                 self._publish_zero()
                 self.server.set_preempted(result, "preempted by a new goal or a cancel")
@@ -725,7 +801,9 @@ class PlannerNode:
         t0 = time.perf_counter()
         fault = self._input_fault()
         if fault:
-            self._warn("fault", f"{fault}: zero twist")
+            # Throttled per kind of fault: another one (a node dying while the clock stands)
+            # is logged at once.
+            self._warn("fault:" + fault.split(":")[0], f"{fault}: zero twist")
             self.core.stop([fault])
             self._publish_zero()
             stalled = self._clock.stalled_for(time.monotonic()) if self._sim_time else 0.0
@@ -941,10 +1019,14 @@ class PlannerNode:
 
 def read_config() -> PlannerNodeConfig:
     params = rospy.get_param("~", {})
-    # Parameters this node writes itself on start-up (a restart finds them set).
-    for own in ("model_trained",):
+    # Parameters this node writes itself on start-up (a restart finds them set); the
+    # reconfigurable ones it writes are its own parameters, read as such.
+    for own in ("model_trained", "restore_defaults"):
         params.pop(own, None)
-    return load_dataclass(PlannerNodeConfig, params, where="~")
+    cfg, notes = load_config(params)
+    for note in notes:
+        rospy.loginfo("planner_node: %s", note)
+    return cfg
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -958,4 +1040,4 @@ def main(argv: Optional[List[str]] = None) -> int:
     rospy.loginfo("planner_node up: %s", {k: v for k, v in asdict(cfg).items() if v != ""})
     rospy.spin()  # callbacks and the action thread hold `node`; zero twist on shutdown
     node._publish_zero()
-    return 0
+    return 1 if node.master_lost else 0

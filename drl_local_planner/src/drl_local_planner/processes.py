@@ -21,6 +21,8 @@ import xmlrpc.client
 from pathlib import Path
 from typing import Dict, List, Optional
 
+from box2d_sim.master_watch import TimeoutTransport
+
 __all__ = [
     "ManagedProcess",
     "ProcessGroup",
@@ -39,26 +41,9 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-class _TimeoutTransport(xmlrpc.client.Transport):
-    """An XML-RPC transport whose connections give up after `timeout` seconds.
-
-    Per connection, not socket.setdefaulttimeout: that is process-wide and would also cut
-    the sockets rospy's threads open meanwhile.
-    """
-
-    def __init__(self, timeout: float) -> None:
-        super().__init__()
-        self._timeout = timeout
-
-    def make_connection(self, host):  # type: ignore[no-untyped-def]
-        connection = super().make_connection(host)
-        connection.timeout = self._timeout
-        return connection
-
-
 def master_is_up(uri: str, timeout: float = 1.0) -> bool:
     """True when a ROS master answers getPid at `uri` within `timeout` seconds."""
-    proxy = xmlrpc.client.ServerProxy(uri, transport=_TimeoutTransport(timeout))
+    proxy = xmlrpc.client.ServerProxy(uri, transport=TimeoutTransport(timeout))
     try:
         code, _, _ = proxy.getPid("/master_probe")
     except (OSError, xmlrpc.client.Error):

@@ -9,6 +9,7 @@ numpy has no API for.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import os
 import warnings
@@ -82,9 +83,19 @@ class QPolicy:
     greedy action) on probe inputs; otherwise the module runs. The trace is a copy: it does not
     follow later changes to ``model``'s weights, which is why it is off for a model passed in
     and on in :meth:`from_checkpoint`, where the policy owns the weights it loaded.
+
+    ``bf16`` (torch, opt-in): run a bfloat16 copy of the network, in channels_last, on inputs
+    rounded to bfloat16 (Q values come back as float32). It halves the bytes of weights each
+    forward pass reads (the 8 MB of fc1 are cold in the cache at a 5 Hz control rate, which
+    is where a planner_node cycle spends its time) and runs the bf16 matrix instructions of
+    CPUs that have them (AVX512-BF16, AMX). The Q values move by about 1% of their range, so
+    a near tie can pick another action: off by default. The copy, like the trace, does not
+    follow later changes to ``model``'s weights.
     """
 
     OPTIMIZE_TOLERANCE = 1e-5
+    BF16_TOLERANCE = 1e-2
+    """Trace against module for ``bf16``: relative to the largest |Q| (bf16 keeps 8 bits)."""
 
     def __init__(
         self,
@@ -92,10 +103,14 @@ class QPolicy:
         backend: str = "torch",
         num_threads: Optional[int] = None,
         optimize: bool = False,
+        bf16: bool = False,
     ):
         if backend not in ("torch", "numpy"):
             raise ValueError(f"backend must be 'torch' or 'numpy', got {backend!r}")
+        if bf16 and backend != "torch":
+            raise ValueError("bf16 needs the torch backend")
         self.backend = backend
+        self.bf16 = bool(bf16)
         self._frozen: Any = None
         self._input_shape: Tuple[Tuple[int, ...], ...] = ()
         if backend == "numpy":
@@ -119,6 +134,12 @@ class QPolicy:
             if num_threads is not None:
                 self._torch.set_num_threads(int(num_threads))
         self.model = model
+        self._net = model
+        """What runs when no trace does: the model, or its bfloat16 channels_last copy."""
+        if self.bf16:
+            torch = self._torch
+            self._net = copy.deepcopy(model).to(torch.bfloat16)
+            self._net = self._net.to(memory_format=torch.channels_last).eval()
         self.arch: ArchitectureConfig = model.arch
         if optimize and self._torch is not None:
             self._frozen = self._freeze()
@@ -139,14 +160,15 @@ class QPolicy:
             (rng.random(shape, dtype=np.float32), rng.normal(size=(1, a.vector_dim))),
             (rng.random(shape, dtype=np.float32), rng.normal(size=(1, a.vector_dim))),
         ]
-        probes = [(torch.from_numpy(m), torch.from_numpy(v.astype(np.float32))) for m, v in probes]
+        probes = [self._tensors(m, v.astype(np.float32)) for m, v in probes]
+        tolerance = self.OPTIMIZE_TOLERANCE
         try:
             with torch.no_grad(), warnings.catch_warnings():
                 # The tracer warns that the 'same' padding becomes a constant: it is, for the
                 # one input shape the trace is used for (checked in q_values).
                 warnings.simplefilter("ignore")
                 frozen = torch.jit.freeze(
-                    torch.jit.trace(self.model, probes[0], check_trace=False).eval()
+                    torch.jit.trace(self._net, probes[0], check_trace=False).eval()
                 )
             with torch.inference_mode():
                 # The first calls of a TorchScript function profile and optimise its graph:
@@ -154,11 +176,12 @@ class QPolicy:
                 for maps, vector in probes:
                     frozen(maps, vector)
                 for maps, vector in probes:
-                    expected = self.model(maps, vector)
-                    got = frozen(maps, vector)
-                    if float((got - expected).abs().max()) > self.OPTIMIZE_TOLERANCE or int(
-                        got.argmax()
-                    ) != int(expected.argmax()):
+                    expected = self._net(maps, vector).float()
+                    got = frozen(maps, vector).float()
+                    if self.bf16:
+                        tolerance = self.BF16_TOLERANCE * max(1.0, float(expected.abs().max()))
+                    far = float((got - expected).abs().max()) > tolerance
+                    if far or int(got.argmax()) != int(expected.argmax()):
                         return None
         except Exception:  # any tracing failure just means: run the module itself
             return None
@@ -173,11 +196,23 @@ class QPolicy:
         num_threads: Optional[int] = None,
         expect_observation: Optional[ObservationConfig] = None,
         expect_actions: Optional[ActionTable] = None,
+        bf16: bool = False,
     ) -> Tuple[QPolicy, ObservationConfig, ActionTable, Dict[str, Any]]:
         model, obs_cfg, actions, metadata = load_checkpoint(
             path, backend, expect_observation, expect_actions
         )
-        return cls(model, backend, num_threads, optimize=True), obs_cfg, actions, metadata
+        policy = cls(model, backend, num_threads, optimize=True, bf16=bf16)
+        return policy, obs_cfg, actions, metadata
+
+    def _tensors(self, maps: np.ndarray, vector: np.ndarray) -> Tuple[Any, Any]:
+        """float32 arrays as the network's input tensors (bf16, channels_last, with ``bf16``)."""
+        torch = self._torch
+        # from_numpy shares the arrays' memory: no input copy to save by preallocating.
+        maps_t, vector_t = torch.from_numpy(maps), torch.from_numpy(vector)
+        if self.bf16:
+            maps_t = maps_t.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+            vector_t = vector_t.to(torch.bfloat16)
+        return maps_t, vector_t
 
     def q_values(self, observation: Observation) -> np.ndarray:
         """float32 (n_actions,) for one observation. May hold NaN: the safety layer checks."""
@@ -186,14 +221,14 @@ class QPolicy:
         if self._torch is None:
             return self.model.q_values(maps, vector)[0]
         torch = self._torch
-        # from_numpy shares the arrays' memory: no input copy to save by preallocating.
-        maps_t, vector_t = torch.from_numpy(maps), torch.from_numpy(vector)
+        maps_t, vector_t = self._tensors(maps, vector)
         with torch.inference_mode():
             if self._frozen is not None and (maps.shape, vector.shape) == self._input_shape:
                 q = self._frozen(maps_t, vector_t)
             else:
-                q = self.model(maps_t, vector_t)
-        return q[0].numpy().astype(np.float32)
+                q = self._net(maps_t, vector_t)
+            q = q[0].float()
+        return q.numpy().astype(np.float32)
 
     def decide(self, observation: Observation) -> int:
         """Greedy action index (the first of equal maxima)."""

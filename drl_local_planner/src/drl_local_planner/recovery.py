@@ -240,6 +240,13 @@ class GoalRecovery:
     def active(self) -> bool:
         return self.runner.active
 
+    def retune(self, cfg: RecoveryConfig) -> None:
+        """New oscillation settings while a goal runs (dynamic reconfigure); the behaviours
+        already tried stay tried, the one running goes on."""
+        self.oscillation.timeout = float(cfg.oscillation_timeout)
+        self.oscillation.distance = float(cfg.oscillation_distance)
+        self.cfg = cfg
+
     def gate(self, status: str, monitor, now: float, xy: Sequence[float]) -> str:
         """The goal status after move_base's rule (see the class docstring)."""
         from drl_local_planner.planner import GoalStatus

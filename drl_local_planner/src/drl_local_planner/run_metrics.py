@@ -39,7 +39,7 @@ GOAL_STATUS_NAMES = {
 }
 """actionlib_msgs/GoalStatus values by number."""
 
-OUTCOMES = ("success", "collision", "timeout", "aborted")
+OUTCOMES = ("success", "collision", "timeout", "unfinished", "aborted")
 
 
 def path_length(xy: np.ndarray) -> float:
@@ -55,13 +55,19 @@ def goal_success(reached: bool, collisions: int, timed_out: bool = False) -> boo
     return bool(reached) and int(collisions) == 0 and not timed_out
 
 
-def goal_outcome(reached: bool, collisions: int, timed_out: bool = False) -> str:
-    """One of OUTCOMES; the first that applies: collision, timeout, success, aborted."""
+def goal_outcome(
+    reached: bool, collisions: int, timed_out: bool = False, finished: bool = True
+) -> str:
+    """One of OUTCOMES; the first that applies: collision, timeout, success, unfinished,
+    aborted. `finished` false: the record ends before the goal did (a bag cut off), so a
+    goal not reached is unfinished, not a failure."""
     if int(collisions) > 0:
         return "collision"
     if timed_out:
         return "timeout"
-    return "success" if reached else "aborted"
+    if reached:
+        return "success"
+    return "aborted" if finished else "unfinished"
 
 
 def _mean(values: Sequence[float]) -> Optional[float]:

@@ -424,16 +424,25 @@ class SafetyLayer:
     """All filters in order; remembers the last command it let out for the limiter."""
 
     def __init__(self, cfg: Optional[SafetyConfig] = None) -> None:
-        self.cfg = cfg or SafetyConfig()
-        c = self.cfg
-        self.staleness = StalenessGuard(c.timeouts)
-        self.limiter = VelocityLimiter(c.max_v, c.min_v, c.max_w, c.max_acc_v, c.max_acc_w)
-        self.stop_zone = StopZone(c.footprint_radius, c.footprint, c.control_period)
         self.previous: Tuple[float, float] = ZERO_TWIST
+        self.retune(cfg or SafetyConfig())
 
     def reset(self) -> None:
         """Forget the last command (the base is known to stand still)."""
         self.previous = ZERO_TWIST
+
+    def retune(self, cfg: SafetyConfig) -> None:
+        """New limits while running (dynamic reconfigure). The last command stays the
+        limiter's reference, so the acceleration limits hold across the change; only a
+        lower speed limit is met at once, even faster than the deceleration limit allows
+        (the limiter's rule for a previous command beyond the limits). Each filter is
+        replaced whole, so a call running on another thread sees the old or the new one."""
+        self.staleness = StalenessGuard(cfg.timeouts)
+        self.limiter = VelocityLimiter(
+            cfg.max_v, cfg.min_v, cfg.max_w, cfg.max_acc_v, cfg.max_acc_w
+        )
+        self.stop_zone = StopZone(cfg.footprint_radius, cfg.footprint, cfg.control_period)
+        self.cfg = cfg
 
     def filter(
         self,

@@ -1,0 +1,294 @@
+"""dynamic_reconfigure: the pure checks (planner_config.reconfigure, the retune helpers,
+costmap_node.reconfigure_params) and both nodes through a real master (dynamic_reconfigure's
+own client)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from box2d_sim.config import ConfigError
+from drl_local_planner.local_planner import PlannerInputs
+from drl_local_planner.planner import GoalStatus, ReplanSchedule
+from drl_local_planner.planner_config import (
+    RECONFIGURABLE,
+    PlannerNodeConfig,
+    build_planner,
+    goal_monitor,
+    reconfigure,
+    recovery_config,
+    retune_goal,
+    retune_planner,
+)
+from drl_local_planner.recovery import GoalRecovery
+
+# --- pure ----------------------------------------------------------------------------------
+
+
+def test_a_good_change_applies_and_a_bad_one_keeps_the_old_value_with_the_reason():
+    cfg = PlannerNodeConfig()
+    new, refused = reconfigure(
+        cfg, {"max_v": 0.3, "max_w": -1.0, "goal_timeout": math.nan, "stop_zone": False}
+    )
+    assert (new.max_v, new.stop_zone) == (0.3, False)
+    assert (new.max_w, new.goal_timeout) == (cfg.max_w, cfg.goal_timeout)
+    assert refused["max_w"] == "~max_w must be a finite number > 0, got -1.0"
+    assert "~goal_timeout" in refused["goal_timeout"]
+    assert (cfg.max_v, cfg.stop_zone) == (0.6, True)  # the old config is left alone
+
+
+def test_start_only_and_unknown_names_are_refused_and_checks_match_startup():
+    cfg = PlannerNodeConfig()
+    new, refused = reconfigure(cfg, {"controller_frequency": 10.0, "robot_radius": 0.3, "x": 1})
+    assert new == cfg
+    assert refused["controller_frequency"].endswith("read once at start, not reconfigurable")
+    assert "robot_radius" in refused
+    assert refused["x"] == "~x: unknown parameter, not reconfigurable"
+    # The same value is refused at start and live, with the same message.
+    for name, bad in (("oscillation_timeout", -1.0), ("planner_frequency", -0.5)):
+        with pytest.raises(ConfigError) as err:
+            PlannerNodeConfig(**{name: bad})
+        assert reconfigure(cfg, {name: bad})[1][name] == str(err.value)
+    # A bool where a number belongs, and a number where a bool belongs, are refused.
+    assert "max_v" in reconfigure(cfg, {"max_v": True})[1]
+    assert "stop_zone" in reconfigure(cfg, {"stop_zone": 0.5})[1]
+
+
+def _inputs(velocity=(0.0, 0.0)):
+    plan = np.array([[0.0, 0.0], [5.0, 0.0]])
+    return PlannerInputs(
+        grid=np.zeros((60, 60), dtype=np.int8),
+        resolution=0.1,
+        origin=(-3.0, -3.0),
+        robot_pose=(0.0, 0.0, 0.0),
+        velocity=velocity,
+        plan=plan,
+        now=10.0,
+        stamps={"costmap": 10.0, "odom": 10.0},
+    )
+
+
+def test_retuned_planner_caps_the_command_and_keeps_the_acceleration_reference():
+    cfg = PlannerNodeConfig(planner="dwa", max_acc_v=0.5)
+    planner = build_planner(cfg)
+    planner.reset((5.0, 0.0), np.array([[0.0, 0.0], [5.0, 0.0]]))
+    first = planner.decide(_inputs())
+    assert first.command[0] == pytest.approx(0.1)  # 0.5 m/s^2 * 0.2 s from standing
+    planner.safety.previous = (0.6, 0.0)  # as if the robot drove at 0.6 m/s
+    new, refused = reconfigure(cfg, {"max_v": 0.3, "max_acc_v": 1.0})
+    assert not refused
+    retune_planner(planner, new)
+    assert planner.safety.previous == (0.6, 0.0)
+    assert (planner.planner.cfg.max_v, planner.safety.cfg.max_v) == (0.3, 0.3)
+    command = planner.decide(_inputs(velocity=(0.6, 0.0))).command
+    assert command[0] <= 0.3 + 1e-12  # the new limit at once, below the deceleration limit
+    # Stop zone off: an obstacle ahead no longer zeroes the command.
+    inputs = _inputs()
+    inputs.grid[25:35, 32:34] = 100
+    planner.safety.reset()
+    assert planner.decide(inputs).stopped_by_safety
+    retune_planner(planner, reconfigure(new, {"stop_zone": False})[0])
+    assert not planner.decide(inputs).stopped_by_safety
+
+
+def test_retune_goal_changes_the_running_goal():
+    cfg = PlannerNodeConfig()
+    monitor = goal_monitor(cfg, (4.0, 0.0), 0.0)
+    replan = ReplanSchedule(cfg.planner_frequency, 0.0)
+    recovery = GoalRecovery(recovery_config(cfg), 0.2)
+    assert monitor.update(1.0, (0.0, 0.0)) == GoalStatus.ACTIVE
+    new, _ = reconfigure(
+        cfg,
+        {"xy_goal_tolerance": 5.0, "planner_frequency": 2.0, "oscillation_timeout": 3.0},
+    )
+    retune_goal(new, monitor, replan, recovery)
+    assert replan.period == 0.5 and recovery.oscillation.timeout == 3.0
+    assert monitor.update(1.2, (0.0, 0.0)) == GoalStatus.SUCCEEDED
+    # A goal_timeout shorter than the goal has run ends the next cycle.
+    late = goal_monitor(cfg, (4.0, 0.0), 0.0)
+    retune_goal(reconfigure(cfg, {"goal_timeout": 1.5})[0], late)
+    assert late.update(2.0, (0.0, 0.0)) == GoalStatus.ABORTED
+    assert "not reached within 1.5 s" in late.reason
+
+
+def test_the_generated_descriptions_match_the_node_parameters():
+    """cfg/*.cfg, generated by catkin, names exactly the reconfigurable parameters, with the
+    nodes' defaults (so rqt_reconfigure's defaults are the nodes')."""
+    from drl_local_planner.cfg import CostmapConfig, PlannerConfig
+    from drl_local_planner.costmap_node import RECONFIGURABLE as COSTMAP_RECONFIGURABLE
+    from drl_local_planner.costmap_node import CostmapNodeParams, reconfigurable_values
+
+    planner = dict(PlannerConfig.defaults)
+    assert planner.pop("restore_defaults") is False
+    assert set(planner) == set(RECONFIGURABLE)
+    defaults = PlannerNodeConfig()
+    assert planner == {name: getattr(defaults, name) for name in RECONFIGURABLE}
+    assert set(CostmapConfig.defaults) == set(COSTMAP_RECONFIGURABLE)
+    assert CostmapConfig.defaults == reconfigurable_values(CostmapNodeParams())
+
+
+def test_costmap_changes_are_checked_as_at_start():
+    from drl_local_planner.costmap_node import CostmapNodeParams, reconfigure_params
+
+    params = CostmapNodeParams()
+    new, refused = reconfigure_params(
+        params,
+        {
+            "inflation_radius": 0.3,
+            "width": 4.05,
+            "footprint": "[[0.3, 0.2], [-0.3, 0.2], [-0.3, -0.2]]",
+            "sensors": ["other"],
+        },
+    )
+    assert new.inflation_radius == 0.3
+    assert new.footprint == [[0.3, 0.2], [-0.3, 0.2], [-0.3, -0.2]]
+    assert new.width == 6.0 and new.sensors == ["scan"]
+    assert refused["width"] == "~width (4.05) must be a positive multiple of resolution (0.1)"
+    assert refused["sensors"] == "~sensors: read once at start, not reconfigurable"
+    round_again, refused = reconfigure_params(new, {"footprint": "[]", "robot_radius": -1.0})
+    assert round_again.footprint is None and round_again.robot_radius == 0.2
+    assert "~robot_radius" in refused["robot_radius"]
+    _, refused = reconfigure_params(params, {"footprint": "[[1, 2]]"})
+    assert refused["footprint"].startswith("~footprint: must be a list")
+
+
+# --- through a real master -------------------------------------------------------------------
+
+
+def _client(rospy_client, name: str, process):
+    from dynamic_reconfigure.client import Client
+
+    deadline = time.monotonic() + 30.0
+    while True:
+        try:
+            return Client(name, timeout=2.0)
+        except rospy_client.ROSException:
+            if not process.alive() or time.monotonic() > deadline:
+                raise AssertionError(f"no reconfigure server {name}:\n{process.log()}") from None
+
+
+@pytest.mark.ros
+def test_planner_reconfigure_caps_cmd_vel_refuses_a_bad_value_and_retunes_the_goal(
+    ros_nodes, rospy_client
+):
+    from tests.test_planner_node import _goal, start_planner
+    from tests.test_sim_node import _wait_for
+
+    # DWA from standing (the fake robot's odometry is always zero): up to 0.2 m/s per cycle.
+    robot, client, process = start_planner(ros_nodes, rospy_client, "_planner:=dwa")
+    try:
+        node = f"{robot.ns}/planner"
+        reconf = _client(rospy_client, node, process)
+        assert reconf.get_configuration(timeout=5.0)["max_v"] == 0.6
+        client.send_goal(_goal(5.0, 1.0))
+        _wait_for(lambda: any(c.linear.x > 0.15 for c in robot.cmds), 20.0, "driving", process)
+
+        applied = reconf.update_configuration({"max_v": 0.1})
+        assert applied["max_v"] == 0.1
+        changed_at = time.monotonic()
+        assert rospy_client.get_param(f"{node}/max_v") == 0.1
+        # Another cycle may have been under way: judge what comes after one more period.
+        time.sleep(1.5)
+        after = [c for c, t in zip(robot.cmds, robot.cmd_times) if t > changed_at + 0.3]
+        assert len(after) >= 3 and all(c.linear.x <= 0.1 + 1e-9 for c in after)
+        assert any(c.linear.x > 0.05 for c in after), "still driving, at the new limit"
+
+        refused = reconf.update_configuration({"max_v": -1.0, "max_w": 0.5})
+        assert (refused["max_v"], refused["max_w"]) == (0.1, 0.5)
+        _wait_for(
+            lambda: (
+                "reconfigure refused, the old value kept: ~max_v must be a finite number > 0"
+                in process.log()
+            ),
+            10.0,
+            "the refusal in the log",
+            process,
+        )
+        # A request of the wrong types (a word for a speed, a number for a switch), as only
+        # a hand-made client sends it: refused the same way.
+        from dynamic_reconfigure.msg import Config, DoubleParameter, StrParameter
+        from dynamic_reconfigure.srv import Reconfigure
+
+        odd = Config(
+            strs=[StrParameter(name="max_v", value="fast")],
+            doubles=[DoubleParameter(name="stop_zone", value=2.0)],
+        )
+        proxy = rospy_client.ServiceProxy(f"{node}/set_parameters", Reconfigure)
+        answer = {p.name: p.value for p in proxy(config=odd).config.doubles}
+        proxy.close()
+        assert answer["max_v"] == 0.1
+        count = len(robot.cmds)
+        _wait_for(lambda: len(robot.cmds) > count + 3, 10.0, "commands", process)
+        assert all(c.linear.x <= 0.1 + 1e-9 for c in robot.cmds[count:])
+
+        # The running goal takes the new tolerance: 4 m from the goal now counts as reached.
+        reconf.update_configuration({"xy_goal_tolerance": 5.0})
+        assert client.wait_for_result(rospy_client.Duration(10.0))
+        assert client.get_state() == 3, client.get_goal_status_text()  # SUCCEEDED
+
+        restored = reconf.update_configuration({"restore_defaults": True})
+        assert (restored["max_v"], restored["xy_goal_tolerance"]) == (0.6, 0.2)
+        assert restored["restore_defaults"] is False
+        assert process.alive()
+    finally:
+        robot.close()
+
+
+@pytest.mark.ros
+def test_costmap_reconfigure_reinflates_resizes_and_refuses_a_bad_size(
+    ros_nodes, rospy_client, tmp_path
+):
+    from geometry_msgs.msg import PolygonStamped
+
+    from tests.test_costmap_node import WALL_ROW, CostmapWatcher, _start, _wall_cells_ok
+    from tests.test_sim_node import _wait_for
+
+    client, costmap = _start(ros_nodes, rospy_client, tmp_path)
+    watcher = CostmapWatcher(rospy_client, ros_nodes.namespace)
+    footprints = []
+    sub = rospy_client.Subscriber(
+        f"{ros_nodes.namespace}/move_base/local_costmap/footprint",
+        PolygonStamped,
+        footprints.append,
+    )
+    try:
+        _wait_for(watcher.connected, 10.0, "costmap topics", costmap)
+        _wall_cells_ok(watcher.wait_grid_at(client.step(0.0, 0.0).stamp, costmap))
+        reconf = _client(rospy_client, f"{ros_nodes.namespace}/costmap", costmap)
+        assert reconf.get_configuration(timeout=5.0)["inflation_radius"] == 0.55
+
+        assert reconf.update_configuration({"inflation_radius": 0.3})["inflation_radius"] == 0.3
+        grid = watcher.wait_grid_at(client.step(0.0, 0.0).stamp, costmap)
+        row = grid.data[30, 39 - 6 : 40][::-1].tolist()
+        assert row[:4] == WALL_ROW[:4] and row[4:] == [0, 0, 0]  # 0.4 m and beyond: free
+
+        refused = reconf.update_configuration({"width": 4.05})
+        assert refused["width"] == 6.0
+        _wait_for(
+            lambda: "reconfigure refused, the old value kept: ~width (4.05)" in costmap.log(),
+            10.0,
+            "the refusal in the log",
+            costmap,
+        )
+        fulls = len(watcher.fulls)
+        reconf.update_configuration({"width": 4.0})
+        grid = watcher.wait_grid_at(client.step(0.0, 0.0).stamp, costmap)
+        assert len(watcher.fulls) == fulls + 1 and grid.data.shape == (60, 40)
+        assert grid.origin == pytest.approx((-2.0, -3.0))
+
+        triangle = "[[0.3, 0.2], [-0.3, 0.2], [-0.3, -0.2]]"
+        assert reconf.update_configuration({"footprint": triangle})["footprint"] == triangle
+        _wait_for(
+            lambda: footprints and len(footprints[-1].polygon.points) == 3,
+            5.0,
+            "the new footprint",
+            costmap,
+        )
+        assert costmap.alive()
+    finally:
+        sub.unregister()
+        watcher.close()
+        client.close()

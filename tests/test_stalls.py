@@ -1,0 +1,57 @@
+"""training.stalls: what it says of a stalled task's last cycles."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drl_local_planner.actions import ActionTable
+from training.stalls import STALL_WINDOW, stall_facts, summarize
+
+V_VALUES = ActionTable().as_array()[:, 0]  # 4 speeds x 7 turn rates, v-major: 0..6 have v = 0
+
+
+def cycles(actions, moved_per_cycle=0.0, wall_row=None):
+    egocentric = np.zeros((60, 60), dtype=np.float32)
+    if wall_row is not None:
+        egocentric[wall_row, :] = 1.0  # a lethal wall across the window ahead
+    q = np.full(28, -50.0)
+    q[0], q[6], q[14] = -45.0, -45.5, -48.0  # in-place turns a little above driving on
+    return [
+        {
+            "pose": (i * moved_per_cycle, 0.0, 0.0),
+            "action": a,
+            "q": q,
+            "local_goal": (1.5, 0.0),
+            "map": egocentric,
+        }
+        for i, a in enumerate(actions)
+    ]
+
+
+def test_a_left_right_turn_loop_in_front_of_a_wall_is_a_stall_with_its_facts():
+    facts = stall_facts(cycles([0, 6] * 25, wall_row=27), V_VALUES, 0.1)
+    assert facts is not None
+    assert facts["moved"] == 0.0 and facts["in_place_share"] == 1.0
+    assert facts["distinct_actions"] == 2
+    assert facts["q_gap"] == 3.0  # best in place (-45) minus best moving (-48)
+    assert facts["q_spread"] == 5.0
+    assert abs(facts["clearance"] - 0.3) < 1e-9  # the wall 3 rows ahead of pixel (30, 30)
+    assert facts["goal_behind_wall"] is True  # 1.5 m ahead, across row 27
+    facts = stall_facts(cycles([0, 6] * 25), V_VALUES, 0.1)
+    assert facts["clearance"] is None and facts["goal_behind_wall"] is False
+
+
+def test_a_robot_that_moves_did_not_stall_and_summaries_count_shares():
+    assert stall_facts(cycles([20] * STALL_WINDOW, moved_per_cycle=0.01), V_VALUES, 0.1) is None
+    assert stall_facts(cycles([3]), V_VALUES, 0.1) is None  # too short to tell
+    stalls = [
+        {"in_place_share": 1.0, "distinct_actions": 2, "q_gap": 3.0, "q_spread": 5.0,
+         "clearance": 0.2, "goal_behind_wall": True, "safety_stops": 0},
+        {"in_place_share": 0.0, "distinct_actions": 5, "q_gap": -6.0, "q_spread": 30.0,
+         "clearance": 0.4, "goal_behind_wall": False, "safety_stops": 40},
+    ]  # fmt: skip
+    s = summarize(stalls, ["timeout", "timeout", "arrived", "aborted"])
+    assert (s["failed"], s["stalled"]) == (3, 2)
+    assert s["two_or_fewer_actions"] == 0.5 and s["in_contact"] == 0.5
+    assert s["goal_behind_wall"] == 0.5 and s["safety_stopped"] == 0.5
+    assert s["q_gap_median"] == -1.5
