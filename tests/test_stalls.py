@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
+import pytest
 
 from drl_local_planner.actions import ActionTable
+from training import stalls
 from training.stalls import STALL_WINDOW, stall_facts, summarize
 
 V_VALUES = ActionTable().as_array()[:, 0]  # 4 speeds x 7 turn rates, v-major: 0..6 have v = 0
@@ -55,3 +59,22 @@ def test_a_robot_that_moves_did_not_stall_and_summaries_count_shares():
     assert s["two_or_fewer_actions"] == 0.5 and s["in_contact"] == 0.5
     assert s["goal_behind_wall"] == 0.5 and s["safety_stopped"] == 0.5
     assert s["q_gap_median"] == -1.5
+
+
+def test_the_diagnosis_runs_the_turn_hysteresis_it_is_given(monkeypatch, tmp_path):
+    built = []
+    real_build = stalls.build_planner
+
+    def recording_build(node):
+        built.append(node.turn_hysteresis)
+        return real_build(node)
+
+    monkeypatch.setattr(stalls, "build_planner", recording_build)
+    out = tmp_path / "stalls.json"
+    args = ["--sets", "static", "--episodes", "1", "--turn-hysteresis", "0", "--json", str(out)]
+    assert stalls.main(args) == 0
+    assert built == [0.0]
+    record = json.loads(out.read_text())
+    assert record["turn_hysteresis"] == 0.0 and record["sets"]["static"]["tasks"] == 1
+    with pytest.raises(SystemExit):
+        stalls.main(["--turn-hysteresis", "-1"])

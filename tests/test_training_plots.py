@@ -6,6 +6,7 @@ import csv
 import json
 
 import pytest
+from PIL import Image
 
 from training.plots import main, parse_rename, read_sweeps
 from training.trainer import LOG_COLUMNS
@@ -31,6 +32,15 @@ def test_one_run_and_a_comparison_are_drawn(tmp_path, capsys):
     out = tmp_path / "both.png"
     assert main([str(a), str(b), "--labels", "x,y", "--until", "4000", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for folder, means in ((a, [0.2, 0.6]), (b, [0.3, 0.1])):
+        (folder / "eval.csv").write_text(
+            "step,success_static,success_moving,mean,best\n"
+            + "".join(f"{2000 * (i + 1)},{m},{m},{m},{int(i == 0)}\n" for i, m in enumerate(means))
+        )
+    with_validation = tmp_path / "with_validation.png"
+    assert main([str(a), str(b), "--out", str(with_validation)]) == 0
+    # A fourth panel (validation success) makes a taller figure than the three-panel one.
+    assert Image.open(with_validation).size[1] > Image.open(out).size[1]
     with pytest.raises(SystemExit):
         main([str(a), str(b), "--labels", "x", "--out", str(out)])
     assert "1 labels for 2 runs" in capsys.readouterr().err

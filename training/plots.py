@@ -6,7 +6,9 @@ episode length, and the curriculum stage.
 
 `python -m training.plots RUN_DIR RUN_DIR ... --out PNG [--labels a,b,...] [--until STEPS]`:
 several runs over each other (success, collision and timeout rates), for experiments such
-as the reward scale.
+as the reward scale; where every run has an `eval.csv` (trainer `eval_every`), a fourth
+panel draws its greedy validation success (the mean over `eval_sets`) with the best point
+marked.
 
 `python -m training.plots --sweep TABLE.json TABLE.json ... --out PNG [--rename old=new,...]`:
 reach rate against laser noise (paper Fig. 6) from the `--json` tables of several
@@ -70,26 +72,51 @@ def plot_training(progress: Dict[str, np.ndarray], out: Path, title: str = "") -
 
 
 def plot_comparison(
-    runs: Dict[str, Dict[str, np.ndarray]], out: Path, until: Optional[float] = None
+    runs: Dict[str, Dict[str, np.ndarray]],
+    out: Path,
+    until: Optional[float] = None,
+    validations: Optional[Dict[str, Dict[str, np.ndarray]]] = None,
 ) -> None:
-    """Rates of several runs against env steps, one colour per run (label -> progress)."""
+    """Rates of several runs against env steps, one colour per run (label -> progress);
+    with ``validations`` (label -> eval.csv columns) a fourth panel of validation success."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    panels = 4 if validations else 3
+    fig, axes = plt.subplots(panels, 1, figsize=(7, 2.7 * panels), sharex=True)
+    last = until if until is not None else np.inf
     for label, progress in runs.items():
-        keep = progress["step"] <= (until if until is not None else np.inf)
+        keep = progress["step"] <= last
         steps = progress["step"][keep] / 1000.0
         for axis, key in zip(axes, ("success_rate", "collision_rate", "timeout_rate")):
-            axis.plot(steps, progress[key][keep], label=label)
+            line = axis.plot(steps, progress[key][keep], label=label)[0]
+        if validations:
+            val = validations[label]
+            keep = val["step"] <= last
+            axes[3].plot(
+                val["step"][keep] / 1000.0, val["mean"][keep], "o-", color=line.get_color()
+            )
+            if keep.any():
+                best = int(np.argmax(val["mean"][keep]))
+                axes[3].plot(
+                    val["step"][keep][best] / 1000.0,
+                    val["mean"][keep][best],
+                    "*",
+                    ms=14,
+                    color=line.get_color(),
+                )
     for axis, name in zip(axes, ("success", "collision", "timeout")):
         axis.set_ylabel(f"{name} rate (last episodes)")
         axis.set_ylim(0, 1.02)
         axis.grid(alpha=0.3)
+    if validations:
+        axes[3].set_ylabel("validation success (greedy)")
+        axes[3].set_ylim(0, 1.02)
+        axes[3].grid(alpha=0.3)
     axes[0].legend(loc="upper left")
-    axes[2].set_xlabel("env steps [k]")
+    axes[-1].set_xlabel("env steps [k]")
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
@@ -183,8 +210,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         if len(labels) != len(args.run_dir):
             parser.error(f"{len(labels)} labels for {len(args.run_dir)} runs")
         runs = {lab: read_progress(d / "progress.csv") for lab, d in zip(labels, args.run_dir)}
+        validations = None
+        if all((d / "eval.csv").is_file() for d in args.run_dir):
+            validations = {
+                lab: read_progress(d / "eval.csv") for lab, d in zip(labels, args.run_dir)
+            }
         out = args.out
-        plot_comparison(runs, out, args.until)
+        plot_comparison(runs, out, args.until, validations)
     print(f"wrote {out}")
     return 0
 

@@ -19,6 +19,10 @@ at its last cycle:
 - ``safety_stops``: cycles of the task whose command the safety layer zeroed (a policy that
   asks to move while the robot stands still is being stopped by the stop zone).
 
+`--turn-hysteresis Q` diagnoses the D3QN with planner_node's ``~turn_hysteresis`` Q (default:
+the node's; 0 = plain argmax, where the stall's cause shows before the hysteresis hides part
+of it).
+
 Seeds: `--seed` on (default 80,000: neither the test range 1,000,000+ nor validation's 50,000+;
 this is a diagnosis, not a score). Only training families belong here (`static`, `moving`,
 `warehouse`, `traps` and their `_moving` sets); the held-out ones are for testing.
@@ -127,10 +131,19 @@ def stall_facts(
 
 
 def diagnose(
-    model: str, sets: List[str], first_seed: int, episodes: int, progress: bool = True
+    model: str,
+    sets: List[str],
+    first_seed: int,
+    episodes: int,
+    progress: bool = True,
+    turn_hysteresis: Optional[float] = None,
 ) -> Dict[str, Any]:
-    """Every stall of the D3QN ``model`` (empty: the shipped one) on the given sets."""
-    planner = build_planner(PlannerNodeConfig(planner="d3qn", model=model))
+    """Every stall of the D3QN ``model`` (empty: the shipped one) on the given sets, with
+    planner_node's ``~turn_hysteresis`` (None: the node's default; 0: plain argmax)."""
+    node = PlannerNodeConfig(planner="d3qn", model=model)
+    if turn_hysteresis is not None:
+        node.turn_hysteresis = float(turn_hysteresis)
+    planner = build_planner(node)
     recorder = RecordingPlanner(planner.planner)
     planner.planner = recorder
     actions = recorder.inner.actions
@@ -217,8 +230,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--sets", default="traps,warehouse", help="comma-separated task sets")
     parser.add_argument("--episodes", type=int, default=40, help="tasks per set")
     parser.add_argument("--seed", type=int, default=80_000, help="first seed (default 80000)")
+    parser.add_argument(
+        "--turn-hysteresis",
+        type=float,
+        metavar="Q",
+        help="planner_node's ~turn_hysteresis (default: the node's, "
+        f"{PlannerNodeConfig().turn_hysteresis:g}; 0 = plain argmax)",
+    )
     parser.add_argument("--json", type=Path, help="write every stall and the summary here")
     args = parser.parse_args(argv)
+    if args.turn_hysteresis is not None and not args.turn_hysteresis >= 0:
+        parser.error(f"--turn-hysteresis must be >= 0, got {args.turn_hysteresis}")
     sets = [s for s in args.sets.split(",") if s]
     held_out = [s for s in sets if ev.TEST_SETS.get(s, {}).get("family") in ev.HELD_OUT_FAMILIES]
     if held_out:
@@ -226,11 +248,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.seed + args.episodes > ev.TEST_SEED:
         parser.error(f"seeds {args.seed}+ reach the test range ({ev.TEST_SEED}+)")
     code = ev.git_commit()
-    result = diagnose(args.model, sets, args.seed, args.episodes)
+    result = diagnose(
+        args.model, sets, args.seed, args.episodes, turn_hysteresis=args.turn_hysteresis
+    )
     if args.json:
         payload = {
             "command": ["python", "-m", "training.stalls", *(argv or sys.argv[1:])],
             "code": code,
+            "turn_hysteresis": (
+                PlannerNodeConfig().turn_hysteresis
+                if args.turn_hysteresis is None
+                else args.turn_hysteresis
+            ),
             **result,
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)
