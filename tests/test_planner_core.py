@@ -410,3 +410,41 @@ def test_the_node_runs_the_d3qn_with_its_turn_hysteresis():
     assert build_planner(PlannerNodeConfig(turn_hysteresis=0.0)).planner.turn_hysteresis == 0.0
     with pytest.raises(ConfigError, match="turn_hysteresis"):
         PlannerNodeConfig(turn_hysteresis=-1.0)
+
+
+def test_safe_action_fallback_sends_the_best_action_the_stop_zone_allows():
+    full_ahead, left = ACTIONS.index_of(0.6, 0.0), ACTIONS.index_of(0.0, 0.9)
+    q = np.linspace(-60.0, -40.0, ACTIONS.n_actions)  # higher index, higher Q
+    q[full_ahead], q[left] = 0.0, -1.0  # best: drive ahead; second: turn left in place
+    grid, res, origin = empty_grid()
+    grid[25:36, 33] = 100  # a wall 0.3-0.4 m ahead: every forward arc touches it
+    path = straight_path((0.0, 0.0), (2.5, 0.0))
+    planner = D3QNPlanner(FixedQ(q), ACTIONS, ObservationConfig(), turn_hysteresis=3.0)
+    off = SafeLocalPlanner(planner, SafetyLayer(SafetyConfig()))
+    decision = cycle(off, grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
+    assert decision.command == (0.0, 0.0) and decision.stopped_by_safety
+    assert decision.fallback_from is None
+    # The alternatives are the rest of the table, best Q first.
+    ranked = [a for a, _ in decision.alternatives]
+    assert sorted(ranked) == sorted(set(range(ACTIONS.n_actions)) - {full_ahead})
+    assert ranked[0] == left and list(q[ranked]) == sorted(q[ranked], reverse=True)
+
+    on = SafeLocalPlanner(planner, SafetyLayer(SafetyConfig()), safe_action_fallback=True)
+    decision = cycle(on, grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, FRESH)
+    assert decision.fallback_from == full_ahead and decision.action == left
+    assert decision.command == pytest.approx((0.0, 0.9)) and decision.reasons == []
+    assert decision.policy_command == pytest.approx((0.6, 0.0))
+    assert planner._previous_w == pytest.approx(0.9)  # the hysteresis keeps what went out
+    # Stale input still stops, fallback or not.
+    stale = {**FRESH, "costmap": 9.0}
+    decision = cycle(on, grid, res, origin, (0.0, 0.0, 0.0), path, (0.0, 0.0), 10.0, stale)
+    assert decision.command == (0.0, 0.0) and decision.fallback_from is None
+    assert "costmap" in decision.reasons[0]
+
+
+def test_the_node_passes_safe_action_fallback_to_the_planner():
+    from drl_local_planner.planner_config import PlannerNodeConfig, build_planner
+
+    assert build_planner(PlannerNodeConfig()).safe_action_fallback is False
+    node = PlannerNodeConfig(safe_action_fallback=True)
+    assert build_planner(node).safe_action_fallback is True

@@ -298,3 +298,51 @@ def test_clock_watchdog_stall_and_jump():
     assert dog.jumps == 1 and dog.observe(3.2, 101.0) is None
     with pytest.raises(SafetyError, match="clock timeout"):
         ClockWatchdog(timeout=0.0)
+
+
+def test_fallback_sends_the_first_alternative_the_stop_zone_allows():
+    layer = SafetyLayer()
+    blocked = view(wall_ahead())
+    # Full ahead and 0.6 m/s with a little turn both reach the wall; an in-place turn does not.
+    alternatives = [(0.6, 0.3), (0.0, 0.9), (0.2, 0.0)]
+    cmd, reasons, index = layer.filter_with_fallback(
+        (0.6, 0.0), alternatives, 10.0, fresh(), blocked
+    )
+    assert (cmd, reasons, index) == (pytest.approx((0.0, 0.9)), [], 1)
+    assert layer.previous == pytest.approx((0.0, 0.9))  # the limiter's reference is what went out
+    # With the way free the planner's own command goes out and no alternative is looked at.
+    free = view(grid_with())
+    cmd, reasons, index = layer.filter_with_fallback((0.6, 0.0), alternatives, 10.0, fresh(), free)
+    assert (cmd, reasons, index) == (pytest.approx((0.6, 0.0)), [], None)
+
+
+def test_fallback_never_overrides_a_stop_for_bad_or_stale_input():
+    layer = SafetyLayer()
+    turn = [(0.0, 0.9)]
+    stale = {**fresh(), "odom": 9.0}
+    for args in (
+        ((0.6, 0.0), turn, 10.0, stale, view(wall_ahead())),  # stale odometry
+        ((0.6, 0.0), turn, 10.0, fresh(), None),  # no costmap
+        ((np.nan, 0.0), turn, 10.0, fresh(), view(wall_ahead())),  # a non-finite command
+    ):
+        cmd, reasons, index = layer.filter_with_fallback(*args)
+        assert cmd == ZERO_TWIST and reasons and index is None
+    cmd, reasons, index = layer.filter_with_fallback(
+        (0.6, 0.0), turn, 10.0, fresh(), view(wall_ahead()), {"Q values": [np.inf]}
+    )
+    assert cmd == ZERO_TWIST and "Q values" in reasons[0] and index is None
+    # Alternatives that all hit the wall (or are not finite) leave the stop standing.
+    cmd, reasons, index = layer.filter_with_fallback(
+        (0.6, 0.0), [(0.6, 0.3), (np.nan, 0.0)], 10.0, fresh(), view(wall_ahead())
+    )
+    assert cmd == ZERO_TWIST and "stop zone" in reasons[0] and index is None
+    assert layer.previous == ZERO_TWIST
+
+
+def test_fallback_alternatives_are_acceleration_limited_from_the_last_command():
+    layer = SafetyLayer(SafetyConfig(max_acc_w=2.0))  # 0.4 rad/s per period
+    layer.filter((0.0, -0.4), 10.0, fresh(), view(grid_with()))
+    cmd, reasons, index = layer.filter_with_fallback(
+        (0.6, 0.0), [(0.0, 0.9)], 10.2, fresh(10.2), view(wall_ahead())
+    )
+    assert index == 0 and reasons == [] and cmd == pytest.approx((0.0, 0.0))  # -0.4 + 0.4

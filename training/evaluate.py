@@ -316,6 +316,7 @@ def run_task(
     recoveries: List[str] = []
     start_time = inputs.now
     total, ws, stops, length = 0.0, [], 0, 0.0
+    fallbacks = 0  # cycles that sent a safe-action fallback (Decision.fallback_from)
     outcome, stationary_collision, reason = "", False, ""
     pose = np.asarray(inputs.robot_pose[:2], dtype=np.float64)
     recent = collections.deque([pose], maxlen=STALL_WINDOW + 1)  # poses of the last cycles
@@ -348,6 +349,7 @@ def run_task(
                 if decision.reasons:
                     decision.command = (0.0, 0.0)
             stops += int(decision.stopped_by_safety)
+            fallbacks += int(decision.fallback_from is not None)
             recovery.note_command(decision.command)
             v, w = decision.command
         speed = abs(float(inputs.velocity[0]))
@@ -396,6 +398,7 @@ def run_task(
         "return": total,
         "mean_abs_delta_w": mean_abs_delta_w(ws),
         "safety_stops": stops,
+        "safe_action_fallbacks": fallbacks,
         "recoveries": recoveries,
         "score": time_normalised_score(outcome == "arrived", sim_time, task.ref_length),
         "reason": reason,
@@ -645,7 +648,9 @@ def network_planner(batch_q, obs_cfg=None, node: Optional[PlannerNodeConfig] = N
     planner = D3QNPlanner(
         _BatchedQ(batch_q), ActionTable(), obs_cfg, turn_hysteresis=node.turn_hysteresis
     )
-    return SafeLocalPlanner(planner, SafetyLayer(safety_config(node)))
+    return SafeLocalPlanner(
+        planner, SafetyLayer(safety_config(node)), safe_action_fallback=node.safe_action_fallback
+    )
 
 
 # --------------------------------------------------------------------------- plots
@@ -841,6 +846,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         f"{PlannerNodeConfig().turn_hysteresis:g}; 0 = plain argmax)",
     )
     parser.add_argument(
+        "--safe-action-fallback",
+        choices=("on", "off"),
+        default=None,
+        help="the D3QN sends its best action the stop zone allows when the stop zone blocks "
+        "its choice (planner_node's ~safe_action_fallback, default "
+        f"{'on' if PlannerNodeConfig().safe_action_fallback else 'off'})",
+    )
+    parser.add_argument(
         "--transport",
         default="inprocess",
         choices=TRANSPORTS,
@@ -898,7 +911,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error(str(exc))
     if args.turn_hysteresis is not None and not args.turn_hysteresis >= 0:
         parser.error("--turn-hysteresis must be >= 0")
-    if args.visible_local_goal or args.turn_hysteresis is not None:
+    if args.visible_local_goal or args.turn_hysteresis is not None or args.safe_action_fallback:
         from drl_local_planner.d3qn_planner import D3QNPlanner
 
         for planner in planners.values():
@@ -908,6 +921,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                 planner.planner.change_observation(visible_local_goal=True)
             if args.turn_hysteresis is not None:
                 planner.planner.turn_hysteresis = args.turn_hysteresis
+            if args.safe_action_fallback:
+                planner.safe_action_fallback = args.safe_action_fallback == "on"
     noise = [float(x) for x in args.noise.split(",")]
     safety = not args.no_safety
     code = git_commit()  # at the start: the code that ran, whatever changes during the run

@@ -94,6 +94,14 @@ class D3QNPlanner(LocalPlanner):
         keep = near[change <= change.min() + 1e-9]
         return int(keep[np.argmax(q_values[keep])])
 
+    def _command_of(self, action: int) -> Tuple[float, float]:
+        v, w = self.actions.command(action)
+        return (float(v), float(w))
+
+    def fallback_sent(self, decision: Decision) -> None:
+        # The hysteresis keeps the turn rate that went out, not the one that was blocked.
+        self._previous_w = float(decision.command[1])
+
     def decide(self, inputs: PlannerInputs) -> Decision:
         try:
             observation = self.builder.build(
@@ -118,9 +126,12 @@ class D3QNPlanner(LocalPlanner):
         action = self._choose(q_values)
         v, w = self.actions.command(action)
         self._previous_w = float(w)
+        # The rest of the table, best Q first: what a safe-action fallback may send instead.
+        ranked = [int(a) for a in np.argsort(-q_values, kind="stable") if a != action]
         return Decision(
             command=(float(v), float(w)),
             action=action,
+            alternatives=[(a, self._command_of(a)) for a in ranked],
             q_values=q_values,
             observation=observation,
             local_goal=observation.goal,

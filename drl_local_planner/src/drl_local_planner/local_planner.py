@@ -110,6 +110,11 @@ class Decision:
     checks: Dict[str, Any] = field(default_factory=dict)
     """Name -> arrays the planner computed from its inputs that must be finite for its
     command to be trusted (e.g. the observation tensor); the safety layer checks them."""
+    alternatives: Optional[List[Tuple[int, Tuple[float, float]]]] = None
+    """(action, (v, w)) the planner would choose next, best first: what a safe-action
+    fallback may send when the stop zone blocks ``command`` (discrete planners)."""
+    fallback_from: Optional[int] = None
+    """The planner's own action when the safety layer sent one of its alternatives."""
 
     @property
     def stopped_by_safety(self) -> bool:
@@ -131,6 +136,10 @@ class LocalPlanner(abc.ABC):
         """The command for this cycle. On inputs it cannot use, a zero command with reasons;
         never raises on bad data."""
 
+    def fallback_sent(self, decision: Decision) -> None:  # noqa: B027
+        """The safety layer sent ``decision.action`` (one of the alternatives) instead of
+        the planner's choice: a planner with memory of its last command updates it."""
+
 
 class SafeLocalPlanner(LocalPlanner):
     """Any :class:`LocalPlanner` with the safety layer on its command.
@@ -139,9 +148,17 @@ class SafeLocalPlanner(LocalPlanner):
     the next command ramps up from zero.
     """
 
-    def __init__(self, planner: LocalPlanner, safety: Optional[SafetyLayer] = None) -> None:
+    def __init__(
+        self,
+        planner: LocalPlanner,
+        safety: Optional[SafetyLayer] = None,
+        safe_action_fallback: bool = False,
+    ) -> None:
         self.planner = planner
         self.safety = safety if safety is not None else SafetyLayer()
+        self.safe_action_fallback = bool(safe_action_fallback)
+        """When the stop zone blocks the planner's command, send its best alternative
+        (``Decision.alternatives``) that the stop zone allows, instead of a zero twist."""
         self.name = planner.name
         self.needs_scan = planner.needs_scan
 
@@ -167,12 +184,28 @@ class SafeLocalPlanner(LocalPlanner):
             view = inputs.costmap_view()
         except (TypeError, ValueError) as exc:
             return self.stop([f"costmap view: {exc}"])
-        command, reasons = self.safety.filter(
-            proposal.command, inputs.now, inputs.stamps, view, proposal.checks
-        )
         proposal.policy_command = (float(proposal.command[0]), float(proposal.command[1]))
+        if self.safe_action_fallback and proposal.alternatives:
+            command, reasons, index = self.safety.filter_with_fallback(
+                proposal.command,
+                [c for _, c in proposal.alternatives],
+                inputs.now,
+                inputs.stamps,
+                view,
+                proposal.checks,
+            )
+            if index is not None:
+                proposal.fallback_from = proposal.action
+                proposal.action = proposal.alternatives[index][0]
+        else:
+            command, reasons = self.safety.filter(
+                proposal.command, inputs.now, inputs.stamps, view, proposal.checks
+            )
+            index = None
         proposal.command = (float(command[0]), float(command[1]))
         proposal.reasons = reasons
+        if index is not None:
+            self.planner.fallback_sent(proposal)
         return proposal
 
 
@@ -182,6 +215,7 @@ def make_local_planner(
     safety: Optional[SafetyConfig] = None,
     backend: str = "torch",
     num_threads: int = 1,
+    safe_action_fallback: bool = False,
     **planner_options: Any,
 ) -> SafeLocalPlanner:
     """The safety-wrapped planner called ``kind`` (see :data:`PLANNERS`).
@@ -190,8 +224,9 @@ def make_local_planner(
     ``ppo`` (default: the shipped ``models/ppo_scan.pt``); DWA and VFH take none.
     ``planner_options``: config fields of the DWA / VFH planner (``DWAConfig``,
     ``VFHConfig``), e.g. ``robot_radius``; for ``d3qn``, ``turn_hysteresis`` and ``bf16``
-    (a bfloat16 copy of the network, ``q_policy.QPolicy``; torch only, off by default). Raises
-    ValueError naming what is wrong.
+    (a bfloat16 copy of the network, ``q_policy.QPolicy``; torch only, off by default).
+    ``safe_action_fallback``: see :class:`SafeLocalPlanner` (planners that give
+    ``Decision.alternatives``: d3qn). Raises ValueError naming what is wrong.
     """
     layer = SafetyLayer(safety)
     if kind == "d3qn":
@@ -227,7 +262,7 @@ def make_local_planner(
             planner = VFHPlanner(VFHConfig.from_dict(planner_options))
     else:
         raise ValueError(f"unknown planner {kind!r}; known: {', '.join(PLANNERS)}")
-    return SafeLocalPlanner(planner, layer)
+    return SafeLocalPlanner(planner, layer, safe_action_fallback=safe_action_fallback)
 
 
 def _no_options(kind: str, options: Mapping[str, Any]) -> None:

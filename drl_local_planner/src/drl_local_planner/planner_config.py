@@ -79,6 +79,9 @@ class PlannerNodeConfig:
     turn_hysteresis: float = 3.0
     """d3qn: Q margin within which the last turn rate is kept over the argmax (0 = plain
     argmax). 3 cut mean |dw| about threefold at the same success (README, Results)."""
+    safe_action_fallback: bool = False
+    """d3qn: when the stop zone blocks the network's action, send the highest-valued action
+    the stop zone allows instead of a zero twist (stale or bad input still stops)."""
     controller_frequency: float = 5.0
     """Commands per second; the training control rate (0.2 s) by default."""
     cycle_on_costmap: bool = True
@@ -244,6 +247,7 @@ def build_planner(cfg: PlannerNodeConfig) -> SafeLocalPlanner:
             safety=safety,
             backend=cfg.backend,
             num_threads=cfg.num_threads,
+            safe_action_fallback=cfg.safe_action_fallback,
             **options,
         )
     except ValueError as err:

@@ -425,6 +425,8 @@ class SafetyLayer:
 
     def __init__(self, cfg: Optional[SafetyConfig] = None) -> None:
         self.previous: Tuple[float, float] = ZERO_TWIST
+        self.stopped_by_stop_zone = False
+        """Whether the last :meth:`filter` stopped at the stop zone (and nothing earlier)."""
         self.retune(cfg or SafetyConfig())
 
     def reset(self) -> None:
@@ -458,6 +460,7 @@ class SafetyLayer:
         Never raises on bad data; anything unreadable stops the robot.
         """
         reasons: List[str] = []
+        self.stopped_by_stop_zone = False
         try:
             reason = finite_guard(command, "command")
             if reason is None and np.asarray(command).shape != (2,):
@@ -479,12 +482,44 @@ class SafetyLayer:
                     reason = "stop zone: no costmap"
                 else:
                     reason = self.stop_zone.check(costmap, safe)
+                    self.stopped_by_stop_zone = reason is not None
                 if reason:
                     return self._stop([reason])
         except Exception as exc:  # a safety filter must not be the thing that crashes
             return self._stop([f"safety layer error: {type(exc).__name__}: {exc}"])
         self.previous = safe
         return safe, reasons
+
+    def filter_with_fallback(
+        self,
+        command: Sequence[float],
+        alternatives: Sequence[Sequence[float]],
+        now: float,
+        stamps: Mapping[str, Optional[float]],
+        costmap: Optional[CostmapView] = None,
+        arrays: Optional[Mapping[str, Any]] = None,
+    ) -> Tuple[Tuple[float, float], List[str], Optional[int]]:
+        """:meth:`filter`, and when only the stop zone blocked ``command``, the first of
+        ``alternatives`` (the planner's next choices, best first) that the limiter and the
+        stop zone let out: (command to send, reasons, index into ``alternatives`` or None).
+
+        Every other stop (non-finite values, stale input, no costmap, a safety error) stands:
+        those say nothing can be trusted this cycle, whichever command it is."""
+        previous = self.previous
+        sent, reasons = self.filter(command, now, stamps, costmap, arrays)
+        if not reasons or not self.stopped_by_stop_zone or costmap is None:
+            return sent, reasons, None
+        try:
+            for index, alternative in enumerate(alternatives):
+                if finite_guard(alternative, "alternative") is not None:
+                    continue
+                safe = self.limiter.limit(alternative, previous, self.cfg.control_period)
+                if self.stop_zone.check(costmap, safe) is None:
+                    self.previous = safe
+                    return safe, [], index
+        except Exception as exc:  # as in filter: stop, never crash
+            return (*self._stop([f"safety layer error: {type(exc).__name__}: {exc}"]), None)
+        return sent, reasons, None
 
     def _stop(self, reasons: List[str]) -> Tuple[Tuple[float, float], List[str]]:
         self.previous = ZERO_TWIST
