@@ -1021,3 +1021,31 @@ def test_a_frame_name_tf2_cannot_take_is_an_unknown_frame(ros_nodes, rospy_clien
         assert state == status.ABORTED and "is unknown" in text, text
     finally:
         robot.close()
+
+
+def test_the_status_timer_is_quiet_when_topics_close_at_shutdown(monkeypatch):
+    """Found in a soak: at node exit actionlib's status timer published to a closed topic
+    and its thread printed a traceback. At shutdown that error is dropped; before, it is not."""
+    import rospy
+
+    from drl_local_planner import ros_time
+
+    class ClosingServer:
+        calls = 0
+
+        def publish_status_async(self, event):
+            ClosingServer.calls += 1
+            raise rospy.ROSException("publish() to a closed topic")
+
+    publish = ros_time.status_publisher(ClosingServer())
+    monkeypatch.setattr(rospy.core, "is_shutdown_requested", lambda: False)
+    with pytest.raises(rospy.ROSException):
+        publish(None)
+    # Shutdown requested between the check and the publish: the closed topic is expected.
+    requested = iter([False, True])
+    monkeypatch.setattr(rospy.core, "is_shutdown_requested", lambda: next(requested))
+    publish(None)
+    # Shutdown requested before the timer fires: nothing is published.
+    monkeypatch.setattr(rospy.core, "is_shutdown_requested", lambda: True)
+    publish(None)
+    assert ClosingServer.calls == 2

@@ -195,6 +195,7 @@ class PlannerNode:
         self._cfg_lock = threading.Lock()
 
         self._lock = threading.Lock()
+        self._cmd_lock = threading.Lock()  # orders the shutdown zero after any command
         self._new_costmap = threading.Condition(self._lock)
         self._grid: Optional[ros_grid.Grid] = None
         self._odom: Optional[Odometry] = None
@@ -482,7 +483,17 @@ class PlannerNode:
             rospy.logwarn(text)
 
     def _publish_zero(self) -> None:
-        self.cmd_pub.publish(Twist())
+        self._send_command((0.0, 0.0))
+
+    def _send_command(self, command: Tuple[float, float]) -> None:
+        """Every cmd_vel goes out here. Once shutdown is requested only zero does: the
+        shutdown hook's zero twist must be the last word, and a control cycle that was
+        still computing under load once published its command after it."""
+        with self._cmd_lock:
+            twist = Twist()
+            if not rospy.core.is_shutdown_requested():
+                twist.linear.x, twist.angular.z = command
+            self.cmd_pub.publish(twist)
 
     def _lookup(
         self, target: str, source: str, timeout: float = 0.05
@@ -871,9 +882,7 @@ class PlannerNode:
                 scan=scan,
             )
         )
-        command = Twist()
-        command.linear.x, command.angular.z = decision.command
-        self.cmd_pub.publish(command)
+        self._send_command(decision.command)
         self._recovery.note_command(decision.command)
         # The command is out: everything below (logs, statistics, visualisation) comes after
         # it and is not part of the measured compute time.
@@ -889,9 +898,7 @@ class PlannerNode:
     def _recovery_cycle(self, grid, robot_local, monitor, now, stamps, t0) -> None:
         view = CostmapView(grid.data, grid.resolution, tuple(grid.origin), tuple(robot_local))
         step, reasons = self._recovery.cycle(self.core.safety, view, now, stamps, monitor)
-        command = Twist()
-        command.linear.x, command.angular.z = step.command
-        self.cmd_pub.publish(command)
+        self._send_command(step.command)
         if reasons:
             self._warn("safety", "recovery paused, command zeroed: " + "; ".join(reasons))
         if step.clear_costmap:
@@ -914,9 +921,7 @@ class PlannerNode:
         if reason:
             self._warn("safety", f"turn to the goal's heading zeroed: {reason}")
             command = (0.0, 0.0)
-        twist = Twist()
-        twist.linear.x, twist.angular.z = command
-        self.cmd_pub.publish(twist)
+        self._send_command(command)
 
     def _clear_costmap(self) -> None:
         """Ask the local costmap to forget its obstacles (off the control thread)."""

@@ -22,6 +22,7 @@ __all__ = [
     "make_action_server_survive_time_jumps",
     "present_stamp",
     "rebase_action_server",
+    "status_publisher",
     "tf_stamp_problem",
 ]
 
@@ -125,8 +126,28 @@ def _restart_status_timer_on_time_jumps(action_server) -> None:
         return
     timer.shutdown()
     action_server.status_timer = rospy.Timer(
-        rospy.Duration(1.0 / frequency), action_server.publish_status_async, reset=True
+        rospy.Duration(1.0 / frequency), status_publisher(action_server), reset=True
     )
+
+
+def status_publisher(action_server):
+    """The status timer's callback: actionlib's ``publish_status_async``, quiet at shutdown.
+
+    rospy closes the node's topics while this timer thread may still fire: a publish in
+    that window raised "publish() to a closed topic" and printed a traceback from the
+    thread at every node exit (a soak counts it as an exception). Outside shutdown an error
+    is raised as before."""
+
+    def publish(event) -> None:
+        if rospy.core.is_shutdown_requested():
+            return
+        try:
+            action_server.publish_status_async(event)
+        except rospy.ROSException:
+            if not rospy.core.is_shutdown_requested():
+                raise
+
+    return publish
 
 
 def present_stamp(stamp, now):
