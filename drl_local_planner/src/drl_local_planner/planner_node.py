@@ -487,8 +487,8 @@ class PlannerNode:
 
     def _send_command(self, command: Tuple[float, float]) -> None:
         """Every cmd_vel goes out here. Once shutdown is requested only zero does: the
-        shutdown hook's zero twist must be the last word, and a control cycle that was
-        still computing under load once published its command after it."""
+        shutdown hook's zero twist must be the last word, and a control cycle still
+        computing when shutdown began could otherwise publish its command after it."""
         with self._cmd_lock:
             twist = Twist()
             if not rospy.core.is_shutdown_requested():
