@@ -149,7 +149,7 @@ def diagnose(
     actions = recorder.inner.actions
     v_values = np.asarray(actions.as_array())[:, 0]
     resolution = recorder.inner.builder.cfg.resolution
-    out: Dict[str, Any] = {"sets": {}}
+    out: Dict[str, Any] = {"turn_hysteresis": node.turn_hysteresis, "sets": {}}
     for name in sets:
         task_set = ev.generated_set(name, first_seed, episodes)
         env = ev.make_env(task_set)
@@ -255,11 +255,6 @@ def main(argv: Optional[List[str]] = None) -> int:
         payload = {
             "command": ["python", "-m", "training.stalls", *(argv or sys.argv[1:])],
             "code": code,
-            "turn_hysteresis": (
-                PlannerNodeConfig().turn_hysteresis
-                if args.turn_hysteresis is None
-                else args.turn_hysteresis
-            ),
             **result,
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)

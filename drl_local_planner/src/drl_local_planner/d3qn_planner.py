@@ -9,7 +9,7 @@ the trainer's online network during validation.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -46,6 +46,7 @@ class D3QNPlanner(LocalPlanner):
         self.turn_hysteresis = float(turn_hysteresis)
         self._previous_w: Optional[float] = None
         self._turn_rates: Tuple[Any, np.ndarray] = (None, np.zeros(0))
+        self._commands: Tuple[Any, List[Tuple[float, float]]] = (None, [])
 
     @classmethod
     def from_checkpoint(
@@ -94,9 +95,12 @@ class D3QNPlanner(LocalPlanner):
         keep = near[change <= change.min() + 1e-9]
         return int(keep[np.argmax(q_values[keep])])
 
-    def _command_of(self, action: int) -> Tuple[float, float]:
-        v, w = self.actions.command(action)
-        return (float(v), float(w))
+    def _table_commands(self) -> List[Tuple[float, float]]:
+        """(v, w) of every action, built once per table (read every cycle)."""
+        if self._commands[0] is not self.actions:
+            rows = self.actions.as_array()
+            self._commands = (self.actions, [(float(v), float(w)) for v, w in rows])
+        return self._commands[1]
 
     def fallback_sent(self, decision: Decision) -> None:
         # The hysteresis keeps the turn rate that went out, not the one that was blocked.
@@ -128,10 +132,11 @@ class D3QNPlanner(LocalPlanner):
         self._previous_w = float(w)
         # The rest of the table, best Q first: what a safe-action fallback may send instead.
         ranked = [int(a) for a in np.argsort(-q_values, kind="stable") if a != action]
+        commands = self._table_commands()
         return Decision(
             command=(float(v), float(w)),
             action=action,
-            alternatives=[(a, self._command_of(a)) for a in ranked],
+            alternatives=[(a, commands[a]) for a in ranked],
             q_values=q_values,
             observation=observation,
             local_goal=observation.goal,
