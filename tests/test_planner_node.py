@@ -6,9 +6,11 @@ costmap in wall time, so every input can be made stale, malformed or random on p
 
 from __future__ import annotations
 
+import io
 import math
 import threading
 import time
+import types
 from typing import List, Tuple
 
 import numpy as np
@@ -1049,3 +1051,80 @@ def test_the_status_timer_is_quiet_when_topics_close_at_shutdown(monkeypatch):
     monkeypatch.setattr(rospy.core, "is_shutdown_requested", lambda: True)
     publish(None)
     assert ClosingServer.calls == 2
+
+
+class _SlowTransport:
+    """A TCPROS transport as rospy's QueuedConnection sees it, whose socket write takes
+    `delay` seconds (a writer thread the scheduler runs late)."""
+
+    def __init__(self, delay: float) -> None:
+        self.delay, self.done, self.stat_num_msg, self.written = delay, False, 0, []
+        self.endpoint_id = "slow"
+
+    def set_cleanup_callback(self, callback) -> None:
+        self.cleanup = callback
+
+    def write_data(self, data) -> bool:
+        time.sleep(self.delay)
+        self.written.append(data)
+        self.stat_num_msg += 1
+        return True
+
+    def close(self) -> None:
+        self.done = True
+        self.cleanup(self)
+
+
+class _QueuedPublisher:
+    """rospy.Publisher's shape: `impl.connections`, and a publish that only queues."""
+
+    def __init__(self, connection) -> None:
+        self.impl = types.SimpleNamespace(connections=[connection])
+
+    def publish(self, message) -> None:
+        buffer = io.BytesIO()
+        message.serialize(buffer)
+        for connection in self.impl.connections:
+            connection.write_data(buffer.getvalue())
+
+
+def test_the_shutdown_zero_twist_is_written_before_the_hook_returns():
+    """A cmd_vel publisher with a queue_size only queues: rospy closes the connections right
+    after the shutdown hooks, and a late writer thread then drops the zero twist (the flaky
+    `test_shutdown_publishes_zero`). The hook now waits until it is written; before, it
+    returned with the zero still queued."""
+    from geometry_msgs.msg import Twist
+    from rospy.impl.tcpros_pubsub import QueuedConnection
+
+    from drl_local_planner.planner_node import PlannerNode
+
+    transport = _SlowTransport(delay=0.2)
+    node = types.SimpleNamespace(
+        _cmd_lock=threading.Lock(), cmd_pub=_QueuedPublisher(QueuedConnection(transport, 1))
+    )
+    try:
+        PlannerNode._publish_shutdown_zero(node)
+        assert len(transport.written) == 1
+        zero = Twist().deserialize(transport.written[0])
+        assert zero.linear.x == 0.0 and zero.angular.z == 0.0
+    finally:
+        transport.close()
+
+
+def test_publish_and_flush_gives_up_after_its_timeout_and_on_a_closed_connection():
+    from geometry_msgs.msg import Twist
+    from rospy.impl.tcpros_pubsub import QueuedConnection
+
+    from drl_local_planner.ros_time import publish_and_flush
+
+    slow = _SlowTransport(delay=1.0)
+    try:
+        started = time.monotonic()
+        assert not publish_and_flush(_QueuedPublisher(QueuedConnection(slow, 1)), Twist(), 0.1)
+        assert time.monotonic() - started < 0.5
+    finally:
+        slow.close()
+    closed = _SlowTransport(delay=0.0)
+    connection = QueuedConnection(closed, 1)
+    closed.close()
+    assert publish_and_flush(_QueuedPublisher(connection), Twist(), 1.0)

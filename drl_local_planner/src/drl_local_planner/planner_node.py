@@ -85,6 +85,7 @@ from drl_local_planner.recovery import GoalRecovery
 from drl_local_planner.ros_time import (
     StaticKeepingBuffer,
     make_action_server_survive_time_jumps,
+    publish_and_flush,
     rebase_action_server,
 )
 from drl_local_planner.safety import ClockWatchdog, CostmapView
@@ -276,7 +277,7 @@ class PlannerNode:
         self.server.start()
         self._goal_client = QuietSimpleActionClient("move_base", MoveBaseAction)
         rospy.Subscriber("move_base_simple/goal", PoseStamped, self._on_simple_goal, queue_size=1)
-        rospy.on_shutdown(self._publish_zero)
+        rospy.on_shutdown(self._publish_shutdown_zero)
         self._watch_master()
         self.reconfigure_server = ReconfigureServer(
             PlannerConfig, self._reconfigurable_values, self._on_reconfigure, "planner_node"
@@ -484,6 +485,16 @@ class PlannerNode:
 
     def _publish_zero(self) -> None:
         self._send_command((0.0, 0.0))
+
+    def _publish_shutdown_zero(self) -> None:
+        """The shutdown hook: a zero twist that is on the wire when rospy closes the topics
+        (the control loop's publisher only queues; ros_time.publish_and_flush)."""
+        with self._cmd_lock:
+            if not publish_and_flush(self.cmd_pub, Twist(), timeout=0.5):
+                rospy.logwarn(
+                    "planner_node: the shutdown zero twist was not written to every cmd_vel "
+                    "subscriber within 0.5 s"
+                )
 
     def _send_command(self, command: Tuple[float, float]) -> None:
         """Every cmd_vel goes out here. Once shutdown is requested only zero does: the

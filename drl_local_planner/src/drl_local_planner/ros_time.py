@@ -6,11 +6,15 @@ tf2's TransformListener clears its buffer when ROS time runs backwards, static t
 included; `tf_static` is latched and sent once per connection, so a plain buffer never sees
 `map -> odom` again. :class:`StaticKeepingBuffer` puts the statics back after every clear,
 and drops transforms whose stamp would break tf2 (:func:`tf_stamp_problem`).
+
+A message published in a shutdown hook must reach the wire before rospy closes the topics:
+:func:`publish_and_flush`.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from typing import Dict, Optional, Tuple
 
 import rospy
@@ -21,6 +25,7 @@ __all__ = [
     "StaticKeepingBuffer",
     "make_action_server_survive_time_jumps",
     "present_stamp",
+    "publish_and_flush",
     "rebase_action_server",
     "status_publisher",
     "tf_stamp_problem",
@@ -148,6 +153,37 @@ def status_publisher(action_server):
                 raise
 
     return publish
+
+
+def publish_and_flush(publisher, message, timeout: float = 0.5) -> bool:
+    """Publish `message` and wait, at most `timeout` seconds of wall time, until every
+    subscriber connection has written it to its socket. False when some had not.
+
+    A publisher made with a queue_size only queues: one writer thread per connection sends.
+    rospy closes every connection right after the shutdown hooks return, and a writer thread
+    the scheduler had not yet run (a loaded machine) then drops what is queued: planner_node's
+    shutdown zero twist could be lost, leaving a motion as the last command the base got.
+    Connections without a queue write in ``publish`` itself. Each connection counts the
+    messages it wrote (``stat_num_msg``): the wait ends when its queue is empty and the count
+    has grown past its value before this publish; a closed connection is not waited for. (A
+    command the writer had taken just before, still in flight, counts too; the window left
+    is the few instructions between that write and the writer taking ours.)"""
+    connections = list(publisher.impl.connections)
+    written_before = [_messages_written(c) for c in connections]
+    publisher.publish(message)
+    deadline = time.monotonic() + timeout
+    for connection, before in zip(connections, written_before):
+        while not connection.done and (
+            getattr(connection, "_queue", None) or _messages_written(connection) <= before
+        ):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.001)
+    return True
+
+
+def _messages_written(connection) -> int:
+    return int(getattr(connection, "stat_num_msg", 0))
 
 
 def present_stamp(stamp, now):
