@@ -859,6 +859,9 @@ def test_recovery_backs_off_then_aborts_naming_what_was_tried(ros_nodes, rospy_c
         backs = [c for c in robot.cmds if c.linear.x < 0.0]
         assert backs and all(c.linear.x == pytest.approx(-0.1) for c in backs)
         assert "recovery: back_off" in process.log()
+        # The fake robot stands still: the node says the base did not follow (it claimed
+        # "backed off 0.26 m" from its commands alone).
+        assert "the base does not drive backwards" in process.log(), process.log_tail()
         assert _zero(robot.cmds[-1])
     finally:
         robot.close()

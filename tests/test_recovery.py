@@ -96,6 +96,26 @@ def test_back_off_reverses_the_last_motion_until_free():
     assert not layer.stop_zone.in_contact(_view(contact, tuple(pose)))
 
 
+def test_a_back_off_the_base_does_not_follow_says_so():
+    """Found in a soak: the sim's robot cannot reverse (min_linear 0), so the back-off's
+    -0.1 m/s was clamped to 0, yet it reported "backed off 0.26 m" from the commands alone
+    and the robot stood in contact for good. The note now says what the robot did (a base
+    that follows is `test_back_off_reverses_the_last_motion_until_free`)."""
+    layer = SafetyLayer(SafetyConfig(timeouts={"costmap": 0.5}))
+    runner = RecoveryRunner(RecoveryConfig(behaviors=["back_off"]), period=0.2)
+    runner.start(last_v=0.4)
+    view = _view([(50, 43)], (2.0, 2.5, 0.0))  # in contact, and the robot never moves
+    commands = []
+    for _ in range(40):
+        step, _ = recovery_command(runner, layer, view, 10.0, {"costmap": 10.0})
+        if step.done:
+            break
+        commands.append(step.command)
+    assert step.done and step.failed, step
+    assert len(commands) == 13 and all(v == pytest.approx(-0.1) for v, _ in commands)
+    assert "robot moved 0.00 m" in step.note and "does not drive backwards" in step.note
+
+
 def test_rotation_blocked_both_ways_is_skipped_and_staleness_stops():
     rect = [[0.3, 0.1], [0.3, -0.1], [-0.3, -0.1], [-0.3, 0.1]]
     layer = SafetyLayer(SafetyConfig(timeouts={"costmap": 0.5}, footprint=rect))

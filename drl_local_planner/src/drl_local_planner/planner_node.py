@@ -915,7 +915,7 @@ class PlannerNode:
         if step.clear_costmap:
             self._clear_costmap()
         if step.done:
-            rospy.loginfo("recovery done: %s", step.note)
+            (rospy.logwarn if step.failed else rospy.loginfo)("recovery done: %s", step.note)
         compute_ms = 1e3 * (time.perf_counter() - t0)
         self.stats_pub.publish(Float64MultiArray(data=[compute_ms, now - grid.stamp]))
 

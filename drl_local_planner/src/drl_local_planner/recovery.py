@@ -110,6 +110,8 @@ class RecoveryStep:
     done: bool = False
     """The behaviour has ended (the command is then zero)."""
     note: str = ""
+    failed: bool = False
+    """The behaviour could not do what it is for (the node warns instead of informing)."""
 
 
 Check = Callable[[Tuple[float, float]], Optional[str]]
@@ -128,6 +130,7 @@ class RecoveryRunner:
         self._elapsed = 0.0
         self._direction = 1.0
         self._travelled = 0.0
+        self._start_xy: Optional[Tuple[float, float]] = None
         self.history: List[str] = []
 
     @property
@@ -146,19 +149,22 @@ class RecoveryRunner:
             return None
         self.current = self.cfg.behaviors[self.next_index]
         self.next_index += 1
-        self._elapsed, self._travelled = 0.0, 0.0
+        self._elapsed, self._travelled, self._start_xy = 0.0, 0.0, None
         self._direction = -1.0 if last_v >= 0.0 else 1.0
         if self.current == "rotate":
             self._direction = 1.0
         self.history.append(self.current)
         return self.current
 
-    def _finish(self, note: str) -> RecoveryStep:
+    def _finish(self, note: str, failed: bool = False) -> RecoveryStep:
         self.current = None
-        return RecoveryStep(done=True, note=note)
+        return RecoveryStep(done=True, note=note, failed=failed)
 
-    def step(self, in_contact: bool, check: Check) -> RecoveryStep:
-        """This cycle of the running behaviour; ``check`` is the safety layer's verdict."""
+    def step(
+        self, in_contact: bool, check: Check, xy: Optional[Sequence[float]] = None
+    ) -> RecoveryStep:
+        """This cycle of the running behaviour; ``check`` is the safety layer's verdict,
+        ``xy`` the robot's position (the back-off reports how far the robot really went)."""
         name = self.current
         if name is None:
             return RecoveryStep(done=True)
@@ -176,11 +182,25 @@ class RecoveryRunner:
                     return RecoveryStep(command=command)
             return self._finish("rotation blocked by the stop zone both ways")
         # back_off
+        if xy is not None and self._start_xy is None:
+            self._start_xy = (float(xy[0]), float(xy[1]))
         if not in_contact:
             note = "free of contact" if self._travelled else "not in contact: no back-off"
             return self._finish(note)
         if self._travelled >= self.cfg.back_off_distance:
-            return self._finish(f"backed off {self._travelled:.2f} m, still in contact")
+            # The distance is what was commanded; the note says what the robot did. A base
+            # that cannot reverse (a minimum linear speed of 0) stays where it was: found in
+            # a soak, where the note claimed 0.26 m and the robot stood in contact for good.
+            if xy is None or self._start_xy is None:
+                return self._finish(f"backed off {self._travelled:.2f} m, still in contact")
+            moved = math.hypot(xy[0] - self._start_xy[0], xy[1] - self._start_xy[1])
+            if moved < 0.5 * self._travelled:
+                return self._finish(
+                    f"back-off commanded {self._travelled:.2f} m but the robot moved "
+                    f"{moved:.2f} m: the base does not drive backwards; still in contact",
+                    failed=True,
+                )
+            return self._finish(f"backed off {moved:.2f} m, still in contact")
         command = (self._direction * self.cfg.back_off_speed, 0.0)
         reason = check(command)
         if reason is not None:
@@ -213,7 +233,7 @@ def recovery_command(
             return None
         return zone.check(costmap, command)
 
-    step = runner.step(zone.in_contact(costmap), check)
+    step = runner.step(zone.in_contact(costmap), check, costmap.robot_pose[:2])
     return step, []
 
 
