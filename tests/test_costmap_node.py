@@ -421,3 +421,44 @@ def test_transforms_stamped_far_ahead_are_dropped_not_fatal(ros_nodes, rospy_cli
         tf_pub.unregister()
         watcher.close()
         client.close()
+
+
+def test_a_transform_that_follows_its_scan_is_waited_for(ros_nodes, rospy_client, tmp_path):
+    """Found by CI (a lock-step bridge reset timed out): tf and the scan come over two
+    connections, so on a loaded machine the transform at a scan's stamp can come tens of ms
+    after the scan. The callback waited 0.05 s, then took the newest transform within
+    transform_tolerance: the previous step's pose, silently (or, at the first scan, skipped
+    it). A transform 0.08 s late is now used; a fallback is warned about."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    client, costmap = _start(ros_nodes, rospy_client, tmp_path)
+    ns = ros_nodes.namespace
+    watcher = CostmapWatcher(rospy_client, ns)
+    tf_pub = rospy_client.Publisher(f"{ns}/tf", TFMessage, queue_size=10)
+    scan = _publisher(rospy_client, f"{ns}/scan", costmap)
+    try:
+        _wait_for(watcher.connected, 10.0, "costmap topics", costmap)
+        _wait_for(lambda: tf_pub.get_num_connections() > 0, 10.0, "tf link", costmap)
+        first = client.step(0.0, 0.0)
+        assert watcher.wait_grid_at(first.stamp, costmap).origin[0] == pytest.approx(-3.0)
+        later = first.stamp + rospy_client.Duration(0.2)  # within transform_tolerance (0.3 s)
+        scan.publish(_scan_msg(later, (-0.5, 0.5), 3, [1.05, 1.05, 1.05]))
+        time.sleep(0.08)
+        moved = TransformStamped(child_frame_id="base_link")
+        moved.header.frame_id, moved.header.stamp = "odom", later
+        moved.transform.translation.x, moved.transform.rotation.w = 0.5, 1.0
+        tf_pub.publish(TFMessage(transforms=[moved]))
+        # The window is centred on the robot where the late transform puts it, 0.5 m ahead,
+        # and the hit ahead is marked from the laser there: 0.5 + 0.1 + 1.05 = 1.65 m, column
+        # 41 of the window from -2.5 m (from the old pose, it would be at 1.15 m).
+        grid = watcher.wait_grid_at(later, costmap)
+        assert grid.origin == pytest.approx((-2.5, -3.0)), grid.origin
+        assert grid.data[30, 41] == 100 and grid.data[30, 36] < 99
+        assert "used the newest" not in costmap.log()
+        assert costmap.alive()
+    finally:
+        scan.unregister()
+        tf_pub.unregister()
+        watcher.close()
+        client.close()

@@ -38,7 +38,7 @@ from training.envs import (
     task_options,
 )
 
-__all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master"]
+__all__ = ["RosBridgeNavEnv", "RosWorld", "ensure_rospy", "ros_master", "unwired_topics"]
 
 
 def ensure_rospy(name: str = "ros_bridge_env"):
@@ -200,6 +200,29 @@ def _rosparam(value: Any) -> str:
     return str(value)
 
 
+def unwired_topics(caller_id: str, publisher: str, subscriber: str) -> List[str]:
+    """Topics `publisher` publishes and `subscriber` subscribes to (both registered with the
+    master) over which the two are not yet connected; ["(not registered)"] before both are."""
+    import xmlrpc.client
+
+    import rosgraph
+
+    master = rosgraph.Master(caller_id)
+    try:
+        publications, subscriptions, _ = master.getSystemState()
+        uri = master.lookupNode(publisher)
+        _, _, bus = xmlrpc.client.ServerProxy(uri).getBusInfo(caller_id)
+    except (OSError, rosgraph.MasterError, xmlrpc.client.Error):
+        return ["(not registered)"]
+    published = {topic for topic, nodes in publications if publisher in nodes}
+    wanted = {topic for topic, nodes in subscriptions if subscriber in nodes} & published
+    if not wanted:
+        return ["(not registered)"]
+    # A publisher's connection row: [id, subscriber's caller_id, direction, transport, topic, ...]
+    connected = {row[4] for row in bus if len(row) > 4 and row[1] == subscriber}
+    return sorted(wanted - connected)
+
+
 class _Latest:
     """Messages of one topic, kept by stamp, with a condition to wait on."""
 
@@ -319,6 +342,26 @@ class RosBridgeNavEnv(NavEnvBase):
                 self.world.check_alive()
             if time.monotonic() > deadline:
                 raise TimeoutError(f"sim/costmap topics in {ns} did not connect")
+            time.sleep(0.05)
+        if self.world is not None:
+            self._wait_for_wiring(rospy, f"{ns}/sim", f"{ns}/costmap", deadline)
+
+    def _wait_for_wiring(self, rospy, publisher: str, subscriber: str, deadline: float) -> None:
+        """Until `subscriber` is connected to every topic of `publisher` it subscribes to.
+
+        The bridge's own connections say nothing about costmap_node's: a reset scan (or tf)
+        published before costmap_node has connected is lost, and the costmap stamped with it
+        never comes. Asks the publishing node itself (getBusInfo, as `rosnode info` does).
+        """
+        while True:
+            missing = unwired_topics(rospy.get_name(), publisher, subscriber)
+            if not missing:
+                return
+            self.world.check_alive()
+            if time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"{subscriber} is not connected to {publisher}'s {', '.join(missing)}"
+                )
             time.sleep(0.05)
 
     def _wait_for_service(self, rospy, name: str, deadline: float) -> None:

@@ -15,10 +15,10 @@ Update policy (event-driven, so the lock-step training bridge sees one costmap p
   on which sensor's scan came last (a cell marked by one sensor in a cycle is not cleared by
   another's ray). A sensor silent for longer than ``~sensor_timeout`` is left out of the
   cycle with a throttled warning; its old marks stay until rays clear them.
-* tf is waited for briefly in *wall* time (sim time may be frozen in lock-step); if the
-  transform at the stamp is not there, the newest one is used when it is at most
-  ``~transform_tolerance`` away from the stamp, else the scan is skipped with a throttled
-  warning.
+* tf is waited for (at most 0.2 s) in *wall* time (sim time may be frozen in lock-step); if
+  the transform at the stamp is not there by then, the newest one is used, with a throttled
+  warning, when it is at most ``~transform_tolerance`` away from the stamp, else the scan is
+  skipped with a throttled warning.
 * ``~publish_frequency`` 0 (default): publish after each cycle. > 0: publish at that rate
   (ROS time), each time what changed since the last publish.
 * Publishing: ``move_base/local_costmap/costmap`` (full OccupancyGrid) on the first publish
@@ -91,8 +91,13 @@ __all__ = [
 ]
 
 # How long (wall seconds) a scan callback waits for tf at the scan's stamp before falling back
-# to the newest transform; short, because the transform is normally already there.
-_TF_WAIT_S = 0.05
+# to the newest transform. The transform is normally there already or follows within a few ms
+# (it comes over another connection, handled by another thread); 0.05 s was too short on a
+# loaded 2-core machine, where the lock-step bridge's first reset scan was then skipped (no
+# older transform to fall back on) and a later one silently used the previous step's pose.
+# costmap_2d's tf message filter waits as long as its queue allows; this bound keeps a robot
+# whose tf has stopped from holding every scan for long.
+_TF_WAIT_S = 0.2
 _WARN_PERIOD_S = 2.0
 _FOOTPRINT_CIRCLE_POINTS = 16
 
@@ -494,6 +499,13 @@ class CostmapNode:
             raise TransformError(
                 f"transform {self.global_frame} <- {source} is {gap:.3f} s from the scan's "
                 f"stamp (transform_tolerance {self.params.transform_tolerance} s)"
+            )
+        if gap > 0.0:
+            self._warn(
+                f"tf-late:{source}",
+                f"no transform {self.global_frame} <- {source} at the scan's stamp within "
+                f"{_TF_WAIT_S} s: used the newest, {gap:.3f} s away (within "
+                f"transform_tolerance {self.params.transform_tolerance} s)",
             )
         return latest
 
