@@ -294,3 +294,29 @@ def test_bad_plugin_in_a_model_named_by_a_world(tmp_path):
         ConfigError, match=r"bad\.model\.yaml\.plugins\[0\]\.type: unknown plugin type 'sonar'"
     ):
         load_world(path)
+
+
+def test_the_shipped_robot_backs_out_of_a_contact(tmp_path):
+    """Found by the 2,000-goal soak: the robot stood against an obstacle for every later goal,
+    because the shipped model could not reverse (min_linear 0) and sim_node clamped
+    planner_node's back-off (-0.1 m/s) to a standstill."""
+    from box2d_sim.simulation import Simulation, SimulationConfig
+
+    model = os.path.join(PKG, "models", "robot.model.yaml")
+    world = tmp_path / "wall.world.yaml"
+    # The wall's face at x = 0.95; the robot (radius 0.2) at 0.77 overlaps it by 0.02 m.
+    world.write_text(
+        "bounds: [-1.0, -2.0, 3.0, 2.0]\n"
+        "obstacles:\n"
+        "  - {type: wall, name: wall, start: [1.0, -1.5], end: [1.0, 1.5], thickness: 0.1}\n"
+        f"robots:\n  - {{name: robot, model: {model}, pose: [0.77, 0.0, 0.0]}}\n"
+    )
+    sim = Simulation(SimulationConfig(world_file=str(world)))
+    sim.command(0.0, 0.0)
+    assert sim.step().collisions, "the robot should start in contact"
+    for _ in range(10):  # 2 s at planner_node's back-off speed
+        assert not sim.command(-0.1, 0.0), "the back-off speed is within the drive's limits"
+        report = sim.step()
+    assert sim.robot_pose()[0] < 0.77 - 0.15
+    assert sim.robot_velocity()[0] == pytest.approx(-0.1, abs=1e-3)
+    assert not report.collisions

@@ -4,7 +4,8 @@ plugins:
   - type: diff_drive
     name: drive
     max_linear: 1.0         # m/s
-    min_linear: 0.0         # no reverse
+    min_linear: -0.2        # m/s; reverse, slowly: planner_node's back-off recovery (the
+                            # safety layer keeps every planner's own command at v >= 0)
     max_angular: 1.5        # rad/s
     max_linear_accel: 1.0   # m/s^2
     max_angular_accel: 3.0  # rad/s^2
