@@ -174,6 +174,31 @@ def test_stop_zone_in_contact_lets_the_robot_move_away_only():
     assert reason is not None and "another lethal cell" in reason
 
 
+def test_a_round_robot_grazing_an_obstacle_may_turn_in_place():
+    """Found by the 2,000-goal soak: the robot stood for 8 goals in a row with "rotation
+    blocked by the stop zone both ways" and "not in contact: no back-off". The footprint is
+    sampled at points; turned, its edge points fell in a lethal cell the unturned ones
+    missed. A disc turning about its centre covers no new cell, so a pure rotation passes."""
+    zone = StopZone(footprint_radius=0.2, horizon=0.2)
+    pose = (2.469412977289079, 2.5026022248617874, 0.1472447348455197)
+
+    def costmap(cell):  # the local costmap's 0.1 m cells
+        grid = np.zeros((60, 60), dtype=np.int8)
+        grid[cell] = 100
+        return CostmapView(grid=grid, resolution=0.1, origin_xy=(0.0, 0.0), robot_pose=pose)
+
+    grazed = costmap((23, 22))  # the cell x in [2.2, 2.3), y in [2.3, 2.4), at the edge
+    assert not zone.in_contact(grazed)
+    assert zone.check(grazed, (0.0, 0.9)) is None
+    assert zone.check(grazed, (0.0, -0.9)) is None
+    # Any motion of the centre is still checked along its arc.
+    assert zone.check(grazed, (-0.6, 0.0)) is not None  # backing towards the cell
+    # In contact, turning in place is let through too (it presses no further in).
+    touching = costmap((25, 26))
+    assert zone.in_contact(touching)
+    assert zone.check(touching, (0.0, 0.9)) is None
+
+
 def test_stop_zone_arc_matches_the_unicycle():
     zone = StopZone(footprint_radius=0.2, horizon=0.2)
     poses = zone.arc_poses((1.0, 2.0, 0.5), (0.6, 0.9), 0.025)

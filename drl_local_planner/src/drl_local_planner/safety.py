@@ -232,7 +232,8 @@ class StopZone:
     A footprint that already touches lethal cells (a bump, a start in contact) may still move
     *away*: a command passes when no pose along its arc touches a lethal cell the footprint
     does not touch now, and the robot's centre never comes closer to the cells it touches. So
-    backing out or turning in place is let through, pressing further in is not.
+    backing out or turning in place is let through, pressing further in is not. A round
+    footprint turning in place (v = 0) always passes: it sweeps no cell it does not cover.
     """
 
     def __init__(
@@ -325,6 +326,12 @@ class StopZone:
             return "stop zone: robot pose or costmap origin is not finite"
         if finite_guard(command) is not None:
             return "stop zone: command is not finite"
+        if self.polygon is None and float(command[0]) == 0.0:
+            # A disc turning about its centre covers no cell it does not cover now: nothing
+            # new to touch, nothing to press into. Sampled, the turned edge points can fall in
+            # a cell the unturned ones miss, and a robot grazing an obstacle could then turn
+            # neither way (the 2,000-goal soak stood so for 8 goals).
+            return None
         step = res / 2.0
         pts = self.footprint_points(step)
         poses = self.arc_poses(pose, command, step)
