@@ -105,12 +105,10 @@ def _subscribed(topic: str, node_suffix: str) -> bool:
     )
 
 
-def _start(ros_nodes, rospy_client, tmp_path, *costmap_args: str) -> Tuple[SimClient, object]:
-    world = _write_world(tmp_path, WALL_AHEAD)
-    sim = ros_nodes.rosrun("box2d_sim", "sim_node", "_mode:=lockstep", f"_world_file:={world}")
-    client = SimClient(rospy_client, ros_nodes.namespace, sim)
+def rosrun_costmap_node(ros_nodes, *costmap_args: str):
+    """costmap_node in the test's namespace, its tf and clock remapped to the sim's there."""
     ns = ros_nodes.namespace
-    costmap = ros_nodes.rosrun(
+    return ros_nodes.rosrun(
         "drl_local_planner",
         "costmap_node",
         f"/tf:={ns}/tf",
@@ -118,6 +116,14 @@ def _start(ros_nodes, rospy_client, tmp_path, *costmap_args: str) -> Tuple[SimCl
         f"/clock:={ns}/clock",
         *costmap_args,
     )
+
+
+def _start(ros_nodes, rospy_client, tmp_path, *costmap_args: str) -> Tuple[SimClient, object]:
+    world = _write_world(tmp_path, WALL_AHEAD)
+    sim = ros_nodes.rosrun("box2d_sim", "sim_node", "_mode:=lockstep", f"_world_file:={world}")
+    client = SimClient(rospy_client, ros_nodes.namespace, sim)
+    ns = ros_nodes.namespace
+    costmap = rosrun_costmap_node(ros_nodes, *costmap_args)
     _wait_for(lambda: _subscribed(f"{ns}/scan", "/costmap"), 30.0, "costmap_node", costmap)
     _wait_for(lambda: _subscribed(f"{ns}/tf", "/costmap"), 10.0, "costmap tf", costmap)
     return client, costmap

@@ -67,6 +67,7 @@ def test_the_bridge_knows_when_costmap_node_is_wired_to_the_sim(ros_nodes, rospy
     """Found by CI: the bridge waited only for its own connections, so a reset scan published
     before costmap_node had connected to the sim was lost and the reset timed out. It now also
     waits until sim_node reports a connection to costmap_node on each topic it reads."""
+    from tests.test_costmap_node import rosrun_costmap_node
     from tests.test_sim_node import _wait_for
     from training.ros_env import unwired_topics
 
@@ -76,13 +77,7 @@ def test_the_bridge_knows_when_costmap_node_is_wired_to_the_sim(ros_nodes, rospy
     rospy_client.wait_for_service(f"{ns}/sim/reset", timeout=30.0)
     # costmap_node is not running: nothing of the sim's reaches it.
     assert unwired_topics(caller, f"{ns}/sim", f"{ns}/costmap") == ["(not registered)"]
-    costmap = ros_nodes.rosrun(
-        "drl_local_planner",
-        "costmap_node",
-        f"/tf:={ns}/tf",
-        f"/tf_static:={ns}/tf_static",
-        f"/clock:={ns}/clock",
-    )
+    costmap = rosrun_costmap_node(ros_nodes)
     _wait_for(
         lambda: unwired_topics(caller, f"{ns}/sim", f"{ns}/costmap") == [],
         30.0,
