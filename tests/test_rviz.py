@@ -117,6 +117,11 @@ def _near(image: np.ndarray, colour, tol: int = 40) -> np.ndarray:
     return np.abs(image.astype(int) - np.array(colour)).max(axis=2) <= tol
 
 
+def _green_dominates(image: np.ndarray, margin: int = 60) -> np.ndarray:
+    pixels = image.astype(int)
+    return pixels[..., 1] - np.maximum(pixels[..., 0], pixels[..., 2]) > margin
+
+
 def _wait_for(predicate, timeout: float, proc: ManagedProcess, what: str, detail=lambda: ""):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -227,7 +232,9 @@ def test_bringup_rviz_renders_every_display_and_stops_with_the_graph(tmp_path):
     counts = {
         "scan (red)": _near(view, (255, 40, 40)).sum(),
         "global plan (light blue)": _near(view, (0, 170, 255)).sum(),
-        "footprint (green)": _near(view, (0, 255, 0), tol=60).sum(),
+        # The footprint is a 1-pixel anti-aliased ring: blended over the costmap's cyan or the
+        # white map it is far from pure green, so count pixels where green dominates instead.
+        "footprint (green)": _green_dominates(view).sum(),
     }
     assert all(n > 20 for n in counts.values()), counts
     observation = shot[620:800, :380]  # the Observation panel at the bottom of the left dock
