@@ -126,6 +126,25 @@ def test_stop_zone_obstacle_ahead_stops_full_speed():
     assert zone.check(view(grid), (0.0, -0.9)) is None
 
 
+def test_stop_zone_keeps_room_to_brake():
+    # A base braking at 1 m/s^2 from 0.4 m/s still travels 0.08 m after the period's 0.08 m:
+    # front at 2.36 >= 2.30. One period alone (front at 2.28) lets it through.
+    grid = wall_ahead()
+    assert StopZone(0.2, horizon=0.2).check(view(grid), (0.4, 0.0)) is None
+    braking = StopZone(0.2, horizon=0.2, brake_decel=1.0)
+    assert braking.sweep_time((0.4, 0.0)) == pytest.approx(0.4)
+    reason = braking.check(view(grid), (0.4, 0.0))
+    assert reason is not None and "lethal" in reason
+    # 0.2 m/s: 0.04 m in the period, 0.02 m braking, front at 2.26: through.
+    assert braking.check(view(grid), (0.2, 0.0)) is None
+    assert braking.check(view(grid), (0.0, 0.9)) is None
+    layer = SafetyLayer(SafetyConfig(timeouts={}, stop_zone_decel=1.0))
+    (v, w), reasons = layer.filter((0.4, 0.0), 0.0, {}, view(grid))
+    assert (v, w) == ZERO_TWIST and layer.stopped_by_stop_zone, reasons
+    with pytest.raises(SafetyError, match="brake_decel"):
+        StopZone(0.2, brake_decel=-1.0)
+
+
 def test_stop_zone_ignores_obstacles_behind_and_beside():
     zone = StopZone(footprint_radius=0.2, horizon=0.2)
     behind = grid_with((my, 34) for my in range(45, 56))  # x in [1.70, 1.75)

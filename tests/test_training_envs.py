@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -113,3 +115,44 @@ def test_curriculum_params_apply_at_reset():
     assert 1.0 - 1e-6 <= distance <= 1.5 + 1e-6
     with pytest.raises(ValueError, match="unknown scenario key"):
         env.set_curriculum({"obstacles": 3})
+
+
+def _facing_a_wall(tmp_path, stop_zone: bool) -> InProcessNavEnv:
+    """The robot 0.55 m in front of a wall (its edge 0.35 m from it), goal behind the wall."""
+    model = Path(__file__).resolve().parents[1] / "box2d_sim/models/robot.model.yaml"
+    world = tmp_path / "wall.world.yaml"
+    world.write_text(
+        "bounds: [0.0, 0.0, 4.0, 4.0]\n"
+        "obstacles:\n"
+        "  - {type: wall, name: wall, start: [1.5, 0.8], end: [1.5, 3.2], thickness: 0.1}\n"
+        f"robots:\n  - {{name: robot, model: {model}, pose: [0.9, 2.0, 0.0]}}\n"
+    )
+    env = InProcessNavEnv(NavEnvConfig(sim={"world_file": str(world)}, stop_zone=stop_zone))
+    env.reset(seed=0, options={"task": {"start": (0.9, 2.0, 0.0), "goal": (3.0, 2.0)}})
+    return env
+
+
+def test_training_through_the_stop_zone_holds_the_robot_short_of_a_wall(tmp_path):
+    full_ahead, turn_left = 24, 6  # (0.6, 0.0) and (0.0, 0.9) in the action table
+    plain = _facing_a_wall(tmp_path, stop_zone=False)
+    for _ in range(10):
+        _, _, terminated, _, info = plain.step(full_ahead)
+        if terminated:
+            break
+    assert info["collision"], "without the stop zone the robot drives into the wall"
+    assert info["stop_zone"] is None
+
+    guarded = _facing_a_wall(tmp_path, stop_zone=True)
+    reasons = []
+    for _ in range(10):
+        _, reward, terminated, _, info = guarded.step(full_ahead)
+        reasons.append(info["stop_zone"])
+        assert not terminated
+    assert reasons[0] is None and "lethal" in reasons[-1], reasons
+    held = info["pose"]
+    _, _, _, _, info = guarded.step(full_ahead)
+    assert info["pose"] == pytest.approx(held, abs=1e-3), "a stopped action moves nothing"
+    assert reward < 0.0, "standing still at the wall costs the step penalty"
+    _, _, _, _, info = guarded.step(turn_left)
+    assert info["stop_zone"] is None, "turning in place is let through"
+    assert info["pose"][2] > held[2] + 0.03

@@ -26,6 +26,7 @@ from drl_local_planner.costmap import CostmapConfig, LocalCostmap, ScanInput
 from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.observation import Observation, ObservationBuilder, ObservationConfig
 from drl_local_planner.planner import straight_path
+from drl_local_planner.safety import CostmapView, StopZone
 
 __all__ = [
     "InProcessNavEnv",
@@ -81,6 +82,13 @@ class NavEnvConfig:
     """Episode limit (truncation) [steps]."""
     plan_resolution: float = 0.05
     """Raster of the static world for the episode's global path [m]."""
+    stop_zone: bool = False
+    """Train through the deployed stop zone: an action whose footprint, swept along its arc
+    for one control period, would touch a lethal cell of the local costmap is executed as a
+    zero command, as planner_node's safety layer does. The transition keeps the action the
+    policy chose, so the network learns that pressing into an obstacle moves nothing
+    (deployed, the safety layer holds such a robot still; without this, training episodes
+    end at contact and never show those states)."""
 
     def __post_init__(self) -> None:
         # sim, costmap and observation stay plain dicts (the ROS transport passes them on as
@@ -193,6 +201,7 @@ class NavEnvBase(gym.Env):
         self.task = NavTask(self.cfg.reward, self.cfg.max_steps)
         self.curriculum: Dict[str, Any] = {}
         self.path = np.zeros((0, 2))
+        self._stop_zone: Optional[StopZone] = None
         size = self.obs_cfg.size
         self.observation_space = gym.spaces.Dict(
             {
@@ -232,7 +241,16 @@ class NavEnvBase(gym.Env):
 
     def step(self, action):
         v, w = self.actions.command(int(action))
-        return self.step_velocity(v, w)
+        reason = self.stop_zone_reason(v, w) if self.cfg.stop_zone else None
+        if reason is not None:
+            v, w = 0.0, 0.0
+        obs, reward, terminated, truncated, info = self.step_velocity(v, w)
+        info["stop_zone"] = reason
+        return obs, reward, terminated, truncated, info
+
+    def stop_zone_reason(self, v: float, w: float) -> Optional[str]:
+        """Why the deployed stop zone would zero (v, w) now; None when it lets it pass."""
+        raise NotImplementedError
 
     def step_velocity(self, v: float, w: float, observe: bool = True):
         """One control period under (v, w). ``observe=False`` skips building the policy
@@ -328,6 +346,18 @@ class InProcessNavEnv(NavEnvBase):
         )
         obs = None if observation is None else obs_dict(observation)
         return obs, reward, terminated, truncated, info
+
+    def stop_zone_reason(self, v: float, w: float) -> Optional[str]:
+        radius = self.sim.footprint_radius()
+        decel = self.sim.drive.config.max_linear_accel
+        zone = self._stop_zone
+        if zone is None or (zone.footprint_radius, zone.brake_decel) != (radius, decel):
+            # The node's stop zone, configured for this robot: its radius (which may change
+            # per episode) and the deceleration its base brakes at (~stop_zone_decel).
+            zone = StopZone(radius, horizon=self.sim.control_period, brake_decel=decel)
+            self._stop_zone = zone
+        grid, resolution, origin = self.costmap_view()
+        return zone.check(CostmapView(grid, resolution, tuple(origin), self.robot_pose()), (v, w))
 
     def planner_inputs(self):
         from drl_local_planner.local_planner import PlannerInputs

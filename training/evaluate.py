@@ -53,7 +53,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
@@ -854,6 +854,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         f"{'on' if PlannerNodeConfig().safe_action_fallback else 'off'})",
     )
     parser.add_argument(
+        "--stop-zone-decel",
+        type=float,
+        default=None,
+        metavar="A",
+        help="ABLATION: the stop zone keeps room to brake at A m/s^2 (planner_node's "
+        f"~stop_zone_decel, default {PlannerNodeConfig().stop_zone_decel:g}; 0 = one period)",
+    )
+    parser.add_argument(
         "--transport",
         default="inprocess",
         choices=TRANSPORTS,
@@ -923,6 +931,12 @@ def main(argv: Optional[List[str]] = None) -> int:
                 planner.planner.turn_hysteresis = args.turn_hysteresis
             if args.safe_action_fallback:
                 planner.safe_action_fallback = args.safe_action_fallback == "on"
+    if args.stop_zone_decel is not None:
+        if not (math.isfinite(args.stop_zone_decel) and args.stop_zone_decel >= 0):
+            parser.error("--stop-zone-decel must be >= 0")
+        for planner in planners.values():
+            cfg = planner.safety.cfg
+            planner.safety.retune(replace(cfg, stop_zone_decel=args.stop_zone_decel))
     noise = [float(x) for x in args.noise.split(",")]
     safety = not args.no_safety
     code = git_commit()  # at the start: the code that ran, whatever changes during the run

@@ -263,6 +263,8 @@ class RosBridgeNavEnv(NavEnvBase):
         timeout: float = 10.0,
     ) -> None:
         super().__init__(config)
+        if self.cfg.stop_zone:
+            raise ValueError("env.stop_zone: only the in-process transport trains through it")
         self.timeout = timeout
         self.namespace = namespace.rstrip("/")
         self.world: Optional[RosWorld] = None

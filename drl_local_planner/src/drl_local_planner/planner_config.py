@@ -119,6 +119,9 @@ class PlannerNodeConfig:
     max_acc_v: float = 3.0
     max_acc_w: float = 9.0
     stop_zone: bool = True
+    stop_zone_decel: float = 0.0
+    """m/s^2 the base brakes at: the stop zone sweeps the footprint for one period plus the
+    braking from that command, so the robot can still stop after it (0: one period)."""
     allow_unknown: bool = True
     """Global planning through unknown map cells."""
     recovery_behaviors: List[str] = field(default_factory=lambda: list(BEHAVIORS))
@@ -158,6 +161,8 @@ class PlannerNodeConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"~{name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.stop_zone_decel) and self.stop_zone_decel >= 0):
+            raise ConfigError(f"~stop_zone_decel must be >= 0, got {self.stop_zone_decel!r}")
         if not (math.isfinite(self.planner_frequency) and self.planner_frequency >= 0):
             raise ConfigError(f"~planner_frequency must be >= 0, got {self.planner_frequency!r}")
         if self.num_threads < 1:
@@ -212,6 +217,7 @@ def safety_config(cfg: PlannerNodeConfig) -> SafetyConfig:
         max_acc_w=cfg.max_acc_w,
         footprint_radius=cfg.robot_radius,
         stop_zone=cfg.stop_zone,
+        stop_zone_decel=cfg.stop_zone_decel,
     )
 
 

@@ -234,6 +234,11 @@ class StopZone:
     does not touch now, and the robot's centre never comes closer to the cells it touches. So
     backing out or turning in place is let through, pressing further in is not. A round
     footprint turning in place (v = 0) always passes: it sweeps no cell it does not cover.
+
+    ``brake_decel`` [m/s^2] (None or 0: off) keeps room to stop: a base does not halt when
+    the command after this one is zero, it brakes. The arc is then swept for ``horizon``
+    plus the braking time at that deceleration: braking at constant curvature from (v, w)
+    sweeps the same arc as (v, w) held for |v| / (2 brake_decel) more seconds.
     """
 
     def __init__(
@@ -243,8 +248,10 @@ class StopZone:
         horizon: float = 0.2,
         min_substeps: int = 4,
         lethal: int = LETHAL,
+        brake_decel: Optional[float] = None,
     ) -> None:
         self.footprint_radius = _positive(footprint_radius, "footprint_radius")
+        self.brake_decel = _positive(brake_decel or 0.0, "brake_decel", allow_zero=True)
         self.polygon: Optional[np.ndarray] = None
         if footprint is not None:
             poly = np.asarray(footprint, dtype=np.float64)
@@ -298,13 +305,21 @@ class StopZone:
         self._samples[spacing] = pts
         return pts
 
+    def sweep_time(self, command: Sequence[float]) -> float:
+        """Seconds of (v, w) the check sweeps: ``horizon``, plus the braking time's share."""
+        if not self.brake_decel:
+            return self.horizon
+        return self.horizon + abs(float(command[0])) / (2.0 * self.brake_decel)
+
     def arc_poses(self, pose: Sequence[float], command: Sequence[float], step: float) -> np.ndarray:
-        """(K, 3) poses along the unicycle arc from ``pose`` over ``horizon``, both ends in."""
+        """(K, 3) poses along the unicycle arc from ``pose`` over :meth:`sweep_time`, both
+        ends in."""
         x, y, th = (float(c) for c in pose)
         v, w = float(command[0]), float(command[1])
-        travel = max(abs(v) * self.horizon, abs(w) * self.horizon * self.reach)
+        sweep = self.sweep_time(command)
+        travel = max(abs(v) * sweep, abs(w) * sweep * self.reach)
         n = max(self.min_substeps, math.ceil(travel / step))
-        t = np.linspace(0.0, self.horizon, n + 1)
+        t = np.linspace(0.0, sweep, n + 1)
         ths = th + w * t
         if abs(w) < 1e-9:
             xs = x + v * t * math.cos(th)
@@ -349,12 +364,12 @@ class StopZone:
         if not np.any(hit):
             return None
         if np.any(hit[0]):
-            return self._escape(hit, mx, my, poses, origin, res)
+            return self._escape(hit, mx, my, poses, origin, res, self.sweep_time(command))
         k = int(np.argmax(np.any(hit, axis=1)))
-        t = self.horizon * k / (poses.shape[0] - 1)
+        t = self.sweep_time(command) * k / (poses.shape[0] - 1)
         return f"stop zone: footprint would touch a lethal cell after {t:.2f} s"
 
-    def _escape(self, hit, mx, my, poses, origin, res) -> Optional[str]:
+    def _escape(self, hit, mx, my, poses, origin, res, sweep: float) -> Optional[str]:
         """In contact now: None when the arc moves away (see the class docstring)."""
         cols, rows = mx[0][hit[0]], my[0][hit[0]]
         touched = set(zip(cols.tolist(), rows.tolist()))
@@ -367,7 +382,7 @@ class StopZone:
         start = clearance(0)
         n_poses = poses.shape[0]
         for k in range(1, n_poses):
-            t = self.horizon * k / (n_poses - 1)
+            t = sweep * k / (n_poses - 1)
             if not set(zip(mx[k][hit[k]].tolist(), my[k][hit[k]].tolist())) <= touched:
                 return f"stop zone: in contact, and would touch another lethal cell after {t:.2f} s"
             if clearance(k) < start - 1e-9:
@@ -412,12 +427,19 @@ class SafetyConfig:
     footprint: Optional[List[List[float]]] = None
     stop_zone: bool = True
     """Check the swept footprint against lethal cells (needs a costmap every call)."""
+    stop_zone_decel: float = 0.0
+    """m/s^2 the base brakes at; the stop zone keeps room to stop at it (0: one period only)."""
 
     def __post_init__(self) -> None:
         _positive(self.control_period, "control_period")
         VelocityLimiter(self.max_v, self.min_v, self.max_w, self.max_acc_v, self.max_acc_w)
         StalenessGuard(self.timeouts)
-        StopZone(self.footprint_radius, self.footprint, self.control_period)
+        StopZone(
+            self.footprint_radius,
+            self.footprint,
+            self.control_period,
+            brake_decel=self.stop_zone_decel,
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SafetyConfig:
@@ -450,7 +472,12 @@ class SafetyLayer:
         self.limiter = VelocityLimiter(
             cfg.max_v, cfg.min_v, cfg.max_w, cfg.max_acc_v, cfg.max_acc_w
         )
-        self.stop_zone = StopZone(cfg.footprint_radius, cfg.footprint, cfg.control_period)
+        self.stop_zone = StopZone(
+            cfg.footprint_radius,
+            cfg.footprint,
+            cfg.control_period,
+            brake_decel=cfg.stop_zone_decel,
+        )
         self.cfg = cfg
 
     def filter(
