@@ -44,6 +44,7 @@ RECONFIGURABLE: Tuple[str, ...] = (
     "max_acc_v",
     "max_acc_w",
     "stop_zone",
+    "stop_zone_decel",
     "xy_goal_tolerance",
     "yaw_goal_tolerance",
     "controller_patience",
