@@ -84,11 +84,13 @@ class NavEnvConfig:
     """Raster of the static world for the episode's global path [m]."""
     stop_zone: bool = False
     """Train through the deployed stop zone: an action whose footprint, swept along its arc
-    for one control period, would touch a lethal cell of the local costmap is executed as a
+    for one control period plus the braking at the robot's own deceleration (the node's
+    ``~stop_zone_decel``), would touch a lethal cell of the local costmap is executed as a
     zero command, as planner_node's safety layer does. The transition keeps the action the
     policy chose, so the network learns that pressing into an obstacle moves nothing
     (deployed, the safety layer holds such a robot still; without this, training episodes
-    end at contact and never show those states)."""
+    end at contact and never show those states). Stepping only (``step``); evaluation's
+    ``step_velocity`` gets commands the planner's own safety layer has filtered."""
 
     def __post_init__(self) -> None:
         # sim, costmap and observation stay plain dicts (the ROS transport passes them on as
