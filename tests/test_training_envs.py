@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from drl_local_planner.safety import CostmapView, StopZone
 from training.envs import InProcessNavEnv, NavEnvConfig, NavTask, RewardConfig, make_vec_env
 
 SMALL = NavEnvConfig(
@@ -156,3 +157,22 @@ def test_training_through_the_stop_zone_holds_the_robot_short_of_a_wall(tmp_path
     _, _, _, _, info = guarded.step(turn_left)
     assert info["stop_zone"] is None, "turning in place is let through"
     assert info["pose"][2] > held[2] + 0.03
+
+
+def test_a_one_period_stop_zone_leaves_a_braking_base_too_little_room(tmp_path):
+    """Why ~stop_zone_decel exists: the shipped base brakes at 1 m/s^2, so a command zeroed
+    by a stop zone that looks one period ahead still ends in the wall."""
+    env = _facing_a_wall(tmp_path, stop_zone=False)
+    zone = StopZone(env.sim.footprint_radius(), horizon=env.sim.control_period)
+    zeroed_at = None
+    for _ in range(10):
+        grid, resolution, origin = env.costmap_view()
+        view = CostmapView(grid, resolution, tuple(origin), env.robot_pose())
+        blocked = zone.check(view, (0.6, 0.0)) is not None
+        if blocked and zeroed_at is None:
+            zeroed_at = (env.robot_pose()[0], env.robot_velocity()[0])
+        _, _, terminated, _, info = env.step_velocity(0.0 if blocked else 0.6, 0.0)
+        if terminated:
+            break
+    assert zeroed_at is not None, "the stop zone zeroed the command"
+    assert info["collision"], f"zeroed at x, v = {zeroed_at}, and still hit the wall"
