@@ -69,6 +69,7 @@ from drl_local_planner.planner_config import (
     recovery_config,
 )
 from drl_local_planner.recovery import GoalRecovery
+from drl_local_planner.safety import SafetyError
 from training.envs import InProcessNavEnv, NavEnvBase, NavEnvConfig
 
 TRANSPORTS = ("inprocess", "ros")
@@ -932,11 +933,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             if args.safe_action_fallback:
                 planner.safe_action_fallback = args.safe_action_fallback == "on"
     if args.stop_zone_decel is not None:
-        if not (math.isfinite(args.stop_zone_decel) and args.stop_zone_decel >= 0):
-            parser.error("--stop-zone-decel must be >= 0")
         for planner in planners.values():
-            cfg = planner.safety.cfg
-            planner.safety.retune(replace(cfg, stop_zone_decel=args.stop_zone_decel))
+            try:  # SafetyConfig checks the value as the node's parameters are checked
+                cfg = replace(planner.safety.cfg, stop_zone_decel=args.stop_zone_decel)
+            except SafetyError as exc:
+                parser.error(f"--stop-zone-decel: {exc}")
+            planner.safety.retune(cfg)
     noise = [float(x) for x in args.noise.split(",")]
     safety = not args.no_safety
     code = git_commit()  # at the start: the code that ran, whatever changes during the run

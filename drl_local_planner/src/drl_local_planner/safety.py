@@ -235,7 +235,7 @@ class StopZone:
     backing out or turning in place is let through, pressing further in is not. A round
     footprint turning in place (v = 0) always passes: it sweeps no cell it does not cover.
 
-    ``brake_decel`` [m/s^2] (None or 0: off) keeps room to stop: a base does not halt when
+    ``brake_decel`` [m/s^2] (0: off) keeps room to stop: a base does not halt when
     the command after this one is zero, it brakes. The arc is then swept for ``horizon``
     plus the braking time at that deceleration: braking at constant curvature from (v, w)
     sweeps the same arc as (v, w) held for |v| / (2 brake_decel) more seconds.
@@ -248,10 +248,10 @@ class StopZone:
         horizon: float = 0.2,
         min_substeps: int = 4,
         lethal: int = LETHAL,
-        brake_decel: Optional[float] = None,
+        brake_decel: float = 0.0,
     ) -> None:
         self.footprint_radius = _positive(footprint_radius, "footprint_radius")
-        self.brake_decel = _positive(brake_decel or 0.0, "brake_decel", allow_zero=True)
+        self.brake_decel = _positive(brake_decel, "brake_decel", allow_zero=True)
         self.polygon: Optional[np.ndarray] = None
         if footprint is not None:
             poly = np.asarray(footprint, dtype=np.float64)
@@ -311,12 +311,19 @@ class StopZone:
             return self.horizon
         return self.horizon + abs(float(command[0])) / (2.0 * self.brake_decel)
 
-    def arc_poses(self, pose: Sequence[float], command: Sequence[float], step: float) -> np.ndarray:
-        """(K, 3) poses along the unicycle arc from ``pose`` over :meth:`sweep_time`, both
-        ends in."""
+    def arc_poses(
+        self,
+        pose: Sequence[float],
+        command: Sequence[float],
+        step: float,
+        sweep: Optional[float] = None,
+    ) -> np.ndarray:
+        """(K, 3) poses along the unicycle arc from ``pose`` over ``sweep`` seconds (default
+        :meth:`sweep_time`), both ends in."""
         x, y, th = (float(c) for c in pose)
         v, w = float(command[0]), float(command[1])
-        sweep = self.sweep_time(command)
+        if sweep is None:
+            sweep = self.sweep_time(command)
         travel = max(abs(v) * sweep, abs(w) * sweep * self.reach)
         n = max(self.min_substeps, math.ceil(travel / step))
         t = np.linspace(0.0, sweep, n + 1)
@@ -349,7 +356,8 @@ class StopZone:
             return None
         step = res / 2.0
         pts = self.footprint_points(step)
-        poses = self.arc_poses(pose, command, step)
+        sweep = self.sweep_time(command)
+        poses = self.arc_poses(pose, command, step, sweep)
         cos = np.cos(poses[:, 2])[:, None]
         sin = np.sin(poses[:, 2])[:, None]
         wx = poses[:, 0:1] + cos * pts[None, :, 0] - sin * pts[None, :, 1]
@@ -364,9 +372,9 @@ class StopZone:
         if not np.any(hit):
             return None
         if np.any(hit[0]):
-            return self._escape(hit, mx, my, poses, origin, res, self.sweep_time(command))
+            return self._escape(hit, mx, my, poses, origin, res, sweep)
         k = int(np.argmax(np.any(hit, axis=1)))
-        t = self.sweep_time(command) * k / (poses.shape[0] - 1)
+        t = sweep * k / (poses.shape[0] - 1)
         return f"stop zone: footprint would touch a lethal cell after {t:.2f} s"
 
     def _escape(self, hit, mx, my, poses, origin, res, sweep: float) -> Optional[str]:
@@ -434,7 +442,11 @@ class SafetyConfig:
         _positive(self.control_period, "control_period")
         VelocityLimiter(self.max_v, self.min_v, self.max_w, self.max_acc_v, self.max_acc_w)
         StalenessGuard(self.timeouts)
-        StopZone(
+        self.build_stop_zone()
+
+    def build_stop_zone(self) -> StopZone:
+        """The stop zone of these settings (its horizon is one control period)."""
+        return StopZone(
             self.footprint_radius,
             self.footprint,
             self.control_period,
@@ -472,12 +484,7 @@ class SafetyLayer:
         self.limiter = VelocityLimiter(
             cfg.max_v, cfg.min_v, cfg.max_w, cfg.max_acc_v, cfg.max_acc_w
         )
-        self.stop_zone = StopZone(
-            cfg.footprint_radius,
-            cfg.footprint,
-            cfg.control_period,
-            brake_decel=cfg.stop_zone_decel,
-        )
+        self.stop_zone = cfg.build_stop_zone()
         self.cfg = cfg
 
     def filter(
