@@ -370,6 +370,10 @@ def test_invalid_inputs_raise_observation_error(field, kwargs, match):
         ({"footprint_value": 1.5}, r"footprint_value must be in \[0, 1\]"),
         ({"unknown_value": -0.1}, r"unknown_value must be in \[0, 1\]"),
         ({"footprint": [[0.0, 0.0], [1.0, 0.0]]}, "at least 3"),
+        ({"progress_horizon": -1}, r"progress_horizon must be >= 0 \(0: off\)"),
+        ({"progress_horizon": 2.5}, "progress_horizon must be an integer"),
+        ({"progress_horizon": True}, "progress_horizon must be an integer"),
+        ({"progress_step": 0.0}, "progress_step must be > 0"),
     ],
 )
 def test_config_validation(kwargs, match):
@@ -410,3 +414,51 @@ def test_builder_sees_a_path_changed_in_place():
     with pytest.raises(ObservationError):
         path[2, 0] = np.nan
         builder.build(grid, 0.1, (-3.0, -3.0), pose, path, (0.0, 0.0))
+
+
+# --------------------------------------------------------------------------- time since progress
+
+
+def _build_at(builder, x, path=None, velocity=(0.0, 0.0)):
+    path = np.array([[1.05, 5.05], [9.05, 5.05]]) if path is None else path
+    return builder.build(empty_grid(), 0.1, (0.0, 0.0), (x, 5.05, 0.0), path, velocity)
+
+
+def test_time_since_progress_counts_periods_without_progress():
+    builder = ObservationBuilder(ObservationConfig(progress_horizon=4, progress_step=0.1))
+    # The first build of a goal: no time has passed.
+    assert _build_at(builder, 5.05).vector.tolist()[4] == 0.0
+    # Standing still: one period more each build, capped at the horizon.
+    seen = [float(_build_at(builder, 5.05).vector[4]) for _ in range(5)]
+    assert seen == [0.25, 0.5, 0.75, 1.0, 1.0]
+    assert builder.periods_since_progress == 5
+    # 0.05 m on is not progress; 0.12 m on (0.17 m below the least) is.
+    assert float(_build_at(builder, 5.10).vector[4]) == 1.0
+    assert float(_build_at(builder, 5.22).vector[4]) == 0.0
+    # Backing off counts on; coming back to where it was is no progress either.
+    assert float(_build_at(builder, 4.50).vector[4]) == 0.25
+    assert float(_build_at(builder, 5.22).vector[4]) == 0.5
+    builder.reset()
+    assert float(_build_at(builder, 4.50).vector[4]) == 0.0
+
+
+def test_time_since_progress_follows_the_path_not_the_straight_line():
+    # A U-shaped plan: driving its first leg takes the robot away from the goal, and is
+    # progress; the straight-line distance to the goal would say it is not.
+    u_path = np.array([[5.05, 5.05], [8.05, 5.05], [8.05, 6.05], [5.05, 6.05]])
+    builder = ObservationBuilder(ObservationConfig(progress_horizon=10))
+    for x in (5.05, 5.55, 6.05, 6.55):
+        assert float(_build_at(builder, x, path=u_path).vector[4]) == 0.0
+
+
+def test_time_since_progress_is_off_by_default_and_rejected_input_does_not_count():
+    assert ObservationConfig().vector_dim == 4
+    assert _build_at(ObservationBuilder(), 5.05).vector.shape == (4,)
+    cfg = ObservationConfig(progress_horizon=2)
+    assert cfg.vector_dim == 5
+    builder = ObservationBuilder(cfg)
+    _build_at(builder, 5.05)
+    with pytest.raises(ObservationError):
+        _build_at(builder, 5.05, velocity=(float("nan"), 0.0))
+    assert builder.periods_since_progress == 0
+    assert float(_build_at(builder, 5.05).vector[4]) == 0.5

@@ -212,6 +212,31 @@ def test_checkpoint_observation_size_mismatch(tmp_path):
         load_checkpoint(tmp_path / "m.pt", expect_observation=ObservationConfig())
 
 
+def test_a_network_with_the_time_since_progress_input_round_trips_on_both_backends(tmp_path):
+    obs_cfg = ObservationConfig(progress_horizon=30)
+    model = scaled_model(arch=ArchitectureConfig.for_planner(obs_cfg, ActionTable()))
+    assert model.arch.vector_dim == 5
+    _save(tmp_path / "m.pt", model, obs_cfg=obs_cfg)
+    maps, _ = random_inputs(1)
+    obs = Observation(maps=maps[0], vector=np.array([1.0, 0.5, 0.2, -0.3, 0.4], np.float32))
+    q = {}
+    for backend in ("torch", "numpy"):
+        policy, loaded_cfg, _, _ = QPolicy.from_checkpoint(tmp_path / "m.pt", backend=backend)
+        assert loaded_cfg.progress_horizon == 30
+        q[backend] = policy.q_values(obs)
+    assert np.abs(q["torch"] - q["numpy"]).max() < 1e-4
+    # The input moves the output: the network reads it.
+    other = Observation(maps=obs.maps, vector=np.array([1.0, 0.5, 0.2, -0.3, 1.0], np.float32))
+    assert not np.allclose(policy.q_values(other), q["numpy"])
+    # A 4-input network cannot be saved or loaded with a 5-value observation, nor back.
+    with pytest.raises(CheckpointError, match=r"observation vector of 5 values \(progress_horizon"):
+        _save(tmp_path / "bad.pt", obs_cfg=obs_cfg)
+    with pytest.raises(CheckpointError, match="observation vector of 4 values"):
+        _save(tmp_path / "bad.pt", model, obs_cfg=ObservationConfig())
+    with pytest.raises(CheckpointError, match="progress_horizon"):
+        load_checkpoint(tmp_path / "m.pt", expect_observation=ObservationConfig())
+
+
 def test_save_refuses_an_inconsistent_config(tmp_path):
     with pytest.raises(CheckpointError, match="observation size 64 != network input size 60"):
         _save(tmp_path / "m.pt", obs_cfg=ObservationConfig(size=64))

@@ -230,3 +230,30 @@ def test_warm_start_from_an_exported_network_file(tmp_path):
     with pytest.raises(TrainConfigError, match="holds no replay"):
         bad = {**settings, "init_replay": True, "run_dir": str(tmp_path / "bad")}
         train(TrainConfig.from_dict(bad), progress=False)
+
+
+def test_a_run_with_the_time_since_progress_input_trains_and_deploys(tmp_path):
+    """``env.observation.progress_horizon``: the envs give 5-value vectors, the trainer sizes
+    the network for them (mirroring leaves the fifth value alone), and the exported network
+    drives the deployed planner with the same input."""
+    from drl_local_planner.d3qn_planner import D3QNPlanner
+    from drl_local_planner.local_planner import PlannerInputs
+
+    d3qn = {**CONFIG["d3qn"], "mirror": 0.5}
+    env = {**CONFIG["env"], "observation": {"progress_horizon": 20}}
+    settings = {**CONFIG, "total_steps": 64, "checkpoint_every": 64, "d3qn": d3qn, "env": env}
+    result = train(TrainConfig.from_dict({**settings, "run_dir": str(tmp_path / "run")}),
+                   progress=False)  # fmt: skip
+    assert result.updates > 0
+    assert result.agent.online.arch.vector_dim == 5
+    planner = D3QNPlanner.from_checkpoint(str(tmp_path / "run" / "model_final_fp16.pt"))
+    assert planner.builder.cfg.progress_horizon == 20
+    grid = np.zeros((60, 60), np.int8)
+    inputs = PlannerInputs(grid=grid, resolution=0.1, origin=(0.0, 0.0),
+                           robot_pose=(3.0, 3.0, 0.0), plan=np.array([[3.0, 3.0], [5.0, 3.0]]),
+                           velocity=(0.0, 0.0), now=0.0)  # fmt: skip
+    planner.reset((5.0, 3.0), inputs.plan)
+    for expected in (0.0, 0.05, 0.1):
+        decision = planner.decide(inputs)
+        assert decision.action is not None
+        assert decision.observation.vector[4] == pytest.approx(expected)

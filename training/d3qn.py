@@ -230,9 +230,17 @@ def adam(params: list, cfg: D3QNConfig) -> torch.optim.Adam:
 
 def default_network() -> nn.Module:
     """The paper's network (drl_local_planner.qnetwork.DuelingQNetwork, 28 actions)."""
-    from drl_local_planner.qnetwork import ArchitectureConfig, DuelingQNetwork
+    from drl_local_planner.qnetwork import ArchitectureConfig
 
-    return DuelingQNetwork(ArchitectureConfig())
+    return network_of(ArchitectureConfig())
+
+
+def network_of(arch: Any) -> nn.Module:
+    """The dueling network of an ``ArchitectureConfig`` (a module-level function, so that a
+    ``functools.partial`` of it pickles into env actors)."""
+    from drl_local_planner.qnetwork import DuelingQNetwork
+
+    return DuelingQNetwork(arch)
 
 
 # --------------------------------------------------------------------------- agent

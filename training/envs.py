@@ -208,7 +208,7 @@ class NavEnvBase(gym.Env):
         self.observation_space = gym.spaces.Dict(
             {
                 "maps": gym.spaces.Box(0.0, 1.0, (self.obs_cfg.history, size, size), np.float32),
-                "vector": gym.spaces.Box(-np.inf, np.inf, (4,), np.float32),
+                "vector": gym.spaces.Box(-np.inf, np.inf, (self.obs_cfg.vector_dim,), np.float32),
             }
         )
         self.action_space = gym.spaces.Discrete(self.actions.n_actions)

@@ -74,6 +74,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import functools
 import io
 import math
 import os
@@ -105,7 +106,7 @@ import yaml
 from drl_local_planner.fileio import atomic_open, atomic_write_text
 from training.collect import Collector, EnvSpec, Episode, env_spec
 from training.curriculum import Curriculum, CurriculumConfig
-from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at
+from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at, network_of
 from training.replay import PrioritizedReplay, Steps
 
 __all__ = ["LOG_COLUMNS", "TrainConfig", "TrainConfigError", "TrainResult", "TrainingRun", "train"]
@@ -267,6 +268,20 @@ UPDATE_KEYS = ("loss", "mean_q", "td_abs_mean")
 """Per-update values averaged into each log row."""
 
 
+def _network_for_config(cfg: TrainConfig) -> Callable[[], torch.nn.Module]:
+    """The paper's network with the inputs the config's ``env.observation`` makes (history,
+    map size, vector length); the plain default when that is the paper's own."""
+    from drl_local_planner.actions import ActionTable
+    from drl_local_planner.observation import ObservationConfig
+    from drl_local_planner.qnetwork import ArchitectureConfig
+
+    obs_cfg = ObservationConfig.from_dict((cfg.env or {}).get("observation") or {})
+    arch = ArchitectureConfig.for_planner(obs_cfg, ActionTable())
+    if arch == ArchitectureConfig():
+        return default_network
+    return functools.partial(network_of, arch)
+
+
 def _default_env_factory(num_envs: int, seed: int, **env_kwargs: Any) -> Any:
     from training.envs import make_vec_env
 
@@ -277,7 +292,7 @@ def train(
     config: Union[TrainConfig, str, os.PathLike],
     resume: bool = False,
     env_factory: Optional[EnvFactory] = None,
-    network_factory: Callable[[], torch.nn.Module] = default_network,
+    network_factory: Optional[Callable[[], torch.nn.Module]] = None,
     total_steps: Optional[int] = None,
     progress: bool = True,
     validator: Optional[Validator] = None,
@@ -287,10 +302,12 @@ def train(
     """Train (or, with ``resume``, go on training) the run that ``config`` describes.
 
     ``env_factory(num_envs, seed, **cfg.env)`` returns a VecNavEnv-like object (default:
-    training.envs.make_vec_env). ``total_steps`` overrides the config's (e.g. to extend a
-    finished run with ``resume``). ``validator(agent, cfg) -> {set: success rate}`` replaces
-    the greedy validation on training.evaluate's test sets (tests). ``command`` is the
-    command line recorded in record.yaml and the exported metadata (default: this process's).
+    training.envs.make_vec_env). ``network_factory()`` builds the network (default: the
+    paper's, sized for the config's ``env.observation``). ``total_steps`` overrides the
+    config's (e.g. to extend a finished run with ``resume``). ``validator(agent, cfg) ->
+    {set: success rate}`` replaces the greedy validation on training.evaluate's test sets
+    (tests). ``command`` is the command line recorded in record.yaml and the exported
+    metadata (default: this process's).
     ``time_limit`` [s]: stop after that long in the loop, checkpointed (outcome ``time
     limit``). A config with a ``ray:`` block runs training.apex.ApexRun.
     """
@@ -308,7 +325,7 @@ def train(
         cfg,
         resume=resume,
         env_factory=env_factory or _default_env_factory,
-        network_factory=network_factory,
+        network_factory=network_factory or _network_for_config(cfg),
         validator=validator,
         progress=progress,
         command=shlex.join(command),
@@ -1013,11 +1030,12 @@ def _mirror(cfg: TrainConfig, spec: EnvSpec) -> Any:
     obs_cfg, actions = _observation_and_actions(cfg, spec)
     maps_shape = tuple(spec.observation_space["maps"].shape[-2:])
     vector_size = spec.observation_space["vector"].shape[-1]
-    if maps_shape != (obs_cfg.size, obs_cfg.size) or vector_size != 4:
+    if maps_shape != (obs_cfg.size, obs_cfg.size) or vector_size != obs_cfg.vector_dim:
         raise TrainConfigError(
             f"d3qn mirror: the envs' maps are {maps_shape} and vectors {vector_size} long, not "
-            f"the observation's {obs_cfg.size} x {obs_cfg.size} and 4 (goal x, goal y, v, w): "
-            "the mirror would flip the wrong values"
+            f"the observation's {obs_cfg.size} x {obs_cfg.size} and {obs_cfg.vector_dim} "
+            "(goal x, goal y, v, w[, time since progress]): the mirror would flip the wrong "
+            "values"
         )
     try:
         return LeftRightMirror(actions, obs_cfg)

@@ -90,7 +90,7 @@ class ArchitectureConfig:
     map_size: int = 60
     """Side of the input maps (= ObservationConfig.size)."""
     vector_dim: int = 4
-    """Goal x, goal y, v, w."""
+    """Goal x, goal y, v, w (= ObservationConfig.vector_dim: 5 with the time since progress)."""
     n_actions: int = 28
     hidden: int = 512
 
@@ -126,7 +126,12 @@ class ArchitectureConfig:
 
     @classmethod
     def for_planner(cls, obs_cfg: ObservationConfig, actions: ActionTable) -> ArchitectureConfig:
-        return cls(in_channels=obs_cfg.history, map_size=obs_cfg.size, n_actions=len(actions))
+        return cls(
+            in_channels=obs_cfg.history,
+            map_size=obs_cfg.size,
+            vector_dim=obs_cfg.vector_dim,
+            n_actions=len(actions),
+        )
 
 
 #: (layer name, kernel, stride) of the six convolutions, in order; both networks use it.

@@ -123,6 +123,11 @@ def _check_consistent(
         raise CheckpointError(
             f"observation history {obs_cfg.history} != network input channels {arch.in_channels}"
         )
+    if obs_cfg.vector_dim != arch.vector_dim:
+        raise CheckpointError(
+            f"observation vector of {obs_cfg.vector_dim} values (progress_horizon "
+            f"{obs_cfg.progress_horizon}) != network vector input {arch.vector_dim}"
+        )
 
 
 def _read_payload(path: str) -> Tuple[Dict[str, Any], Dict[str, np.ndarray]]:

@@ -4,6 +4,8 @@ An observation is three stacked egocentric maps plus a 4-vector (DESIGN.md secti
 
     maps    float32 (history, size, size)  oldest .. newest, values in [0, 1]
     vector  float32 (4,)                   (goal x, goal y, v, w), robot frame, SI units
+            float32 (5,)                   ... and the time since progress, in [0, 1]
+                                           (only with ``progress_horizon`` > 0)
 
 Conventions (REP 103 frames; everything below is tested in ``tests/test_observation.py``):
 
@@ -112,6 +114,13 @@ class ObservationConfig:
     """Pull the local goal back along the path to the last point the robot can see: the
     straight line to it crosses no lethal cell of the costmap. Without it, a path that wraps
     around a thin wall puts the goal 2 m of arc on, just behind the wall."""
+    progress_horizon: int = 0
+    """Control periods after which the time-since-progress input reads 1 (0: no such input,
+    the paper's 4-vector). Why: a stalled robot sees the same maps, goal and velocity every
+    period, so a greedy Markov policy repeats its choice until the step limit; this input
+    is the one thing that changes while it stands."""
+    progress_step: float = 0.1
+    """Metres the path still to go must fall below its lowest value to count as progress."""
 
     def __post_init__(self) -> None:
         if isinstance(self.size, bool) or not isinstance(self.size, (int, np.integer)):
@@ -127,9 +136,15 @@ class ObservationConfig:
                 f"visible_local_goal must be true or false, got {self.visible_local_goal!r}"
             )
         object.__setattr__(self, "visible_local_goal", bool(self.visible_local_goal))
+        horizon = self.progress_horizon
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+            raise ObservationError(f"progress_horizon must be an integer, got {horizon!r}")
+        if horizon < 0:
+            raise ObservationError(f"progress_horizon must be >= 0 (0: off), got {horizon}")
+        object.__setattr__(self, "progress_horizon", int(horizon))
         object.__setattr__(self, "size", int(self.size))
         object.__setattr__(self, "history", int(self.history))
-        for name in ("resolution", "lookahead", "footprint_radius"):
+        for name in ("resolution", "lookahead", "footprint_radius", "progress_step"):
             value = _finite(getattr(self, name), name)
             if value <= 0.0:
                 raise ObservationError(f"{name} must be > 0, got {value}")
@@ -159,6 +174,11 @@ class ObservationConfig:
         """Row and column of the pixel centred on the robot."""
         return self.size // 2
 
+    @property
+    def vector_dim(self) -> int:
+        """Length of the observation vector: 4, or 5 with the time since progress."""
+        return 5 if self.progress_horizon > 0 else 4
+
     def to_dict(self) -> Dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
@@ -175,7 +195,8 @@ class Observation:
     maps: np.ndarray
     """float32 (history, size, size), oldest first, values in [0, 1]."""
     vector: np.ndarray
-    """float32 (4,): local goal x, y (robot frame, m), v (m/s), w (rad/s)."""
+    """float32 (4,): local goal x, y (robot frame, m), v (m/s), w (rad/s); (5,) with the time
+    since progress last (ObservationConfig.progress_horizon)."""
 
     @property
     def goal(self) -> Tuple[float, float]:
@@ -423,12 +444,15 @@ def _local_goal(
     lookahead: float,
     geometry: Optional[_PathGeometry] = None,
     sight: Optional[_LineOfSight] = None,
-) -> Tuple[float, float]:
-    """See :func:`local_goal`; with ``sight``, the goal is the last point of the path within
-    ``lookahead`` of arc that the robot sees (ObservationConfig.visible_local_goal)."""
+) -> Tuple[float, float, float]:
+    """See :func:`local_goal`, plus the length of the path still to go (from the robot's
+    projection to the last pose; the distance to a one-pose path); with ``sight``, the goal
+    is the last point of the path within ``lookahead`` of arc that the robot sees
+    (ObservationConfig.visible_local_goal)."""
     pos = pose[:2]
     if path.shape[0] == 1:
         target = path[0]
+        remaining = float(np.hypot(*(target - pos)))
     else:
         geo = geometry if geometry is not None else _PathGeometry(path)
         a, d, seg_len2 = geo.start, geo.delta, geo.len2
@@ -445,6 +469,7 @@ def _local_goal(
         first = proj[k]
         seg = np.concatenate([[np.hypot(*(path[k + 1] - first))], geo.lengths[k + 1 :]])
         cum = np.concatenate([[0.0], np.cumsum(seg)])
+        remaining = float(cum[-1])
         j = int(np.searchsorted(cum, lookahead, side="left"))
         if j >= path.shape[0] - k:
             target = path[-1]
@@ -464,7 +489,7 @@ def _local_goal(
     dx, dy = float(target[0] - pos[0]), float(target[1] - pos[1])
     cos = math.cos(pose[2])
     sin = math.sin(pose[2])
-    return cos * dx + sin * dy, -sin * dx + cos * dy
+    return cos * dx + sin * dy, -sin * dx + cos * dy, remaining
 
 
 def local_goal(
@@ -481,7 +506,8 @@ def local_goal(
     la = _finite(lookahead, "lookahead")
     if la < 0.0:
         raise ObservationError(f"lookahead must be >= 0, got {la}")
-    return _local_goal(arr, pose, la)
+    gx, gy, _ = _local_goal(arr, pose, la)
+    return gx, gy
 
 
 # --------------------------------------------------------------------------- builder
@@ -493,7 +519,8 @@ class ObservationBuilder:
     After :meth:`reset` (and at construction) the first :meth:`build` fills the whole history
     with its frame, so the first observation of an episode is ``[f0, f0, f0]``, the second
     ``[f0, f0, f1]``, then ``[f0, f1, f2]``. Every input is checked before the history is
-    touched: a rejected input leaves the history as it was.
+    touched: a rejected input leaves the history (and the time since progress) as it was.
+    Call :meth:`build` once per control period: the time since progress counts builds.
     """
 
     def __init__(self, cfg: Optional[ObservationConfig] = None) -> None:
@@ -506,10 +533,21 @@ class ObservationBuilder:
         self._path_key: Optional[Tuple[Tuple[int, ...], bytes]] = None
         self._path: Optional[np.ndarray] = None
         self._path_geometry: Optional[_PathGeometry] = None
+        # Time since progress: the least path still to go since reset, and builds since the
+        # path to go last fell progress_step below it.
+        self._least_remaining = math.inf
+        self._since_progress = 0
 
     def reset(self) -> None:
         """Forget the history (call at the start of each episode or goal)."""
         self._frames.clear()
+        self._least_remaining = math.inf
+        self._since_progress = 0
+
+    @property
+    def periods_since_progress(self) -> int:
+        """Builds since the path still to go last fell (counted with any ``progress_horizon``)."""
+        return self._since_progress
 
     @property
     def frames_seen(self) -> int:
@@ -541,7 +579,12 @@ class ObservationBuilder:
 
         frame = _egocentric(arr, res, origin, pose, self.cfg, self._lut, self._footprint)
         sight = _LineOfSight(arr, res, origin) if self.cfg.visible_local_goal else None
-        gx, gy = _local_goal(waypoints, pose, self.cfg.lookahead, geometry, sight)
+        gx, gy, remaining = _local_goal(waypoints, pose, self.cfg.lookahead, geometry, sight)
+        if remaining <= self._least_remaining - self.cfg.progress_step:
+            self._least_remaining = remaining
+            self._since_progress = 0
+        else:
+            self._since_progress += 1
         if not self._frames:
             for _ in range(self.cfg.history):
                 self._frames.append(frame)
@@ -550,7 +593,12 @@ class ObservationBuilder:
         maps = np.empty((len(self._frames), *frame.shape), dtype=frame.dtype)
         for i, past in enumerate(self._frames):
             maps[i] = past
-        vector = np.array([gx, gy, vel[0], vel[1]], dtype=np.float32)
+        values = [gx, gy, vel[0], vel[1]]
+        if self.cfg.progress_horizon > 0:
+            values.append(
+                min(self._since_progress, self.cfg.progress_horizon) / self.cfg.progress_horizon
+            )
+        vector = np.array(values, dtype=np.float32)
         return Observation(maps=maps, vector=vector)
 
     def _checked_path(self, path: Any) -> Tuple[np.ndarray, Optional[_PathGeometry]]:
