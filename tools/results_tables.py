@@ -3,16 +3,21 @@
     python tools/results_tables.py training/runs/eval-2026-12-20/deployed_500.json [...]
     python tools/results_tables.py --compare A.json B.json   # the same tasks, two records
     python tools/results_tables.py --time-to-goal d3qn,dwa A.json B.json
+    python tools/results_tables.py --seeds S0.json:mirror_on S1.json:mirror_on S2.json:...
 
 Every figure of a table is read from a record the evaluation program wrote; nothing here
 computes a new score. `--compare` pairs the rows of two records by (method, set) and
 prints both, for an A/B (e.g. a model against the shipped one on the same seeds).
+`--seeds` takes one record per training seed (``PATH:METHOD`` picks that planner's rows) and
+prints, per set, each seed's figure and their mean and sample standard deviation: the spread
+over training seeds the results issue asks for.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 from pathlib import Path
 from typing import Any, Dict, List, Optional
@@ -104,9 +109,71 @@ def time_to_goal(a: Dict[str, Any], b: Dict[str, Any], method_a: str, method_b: 
     return "\n".join(lines)
 
 
+SEED_COLUMNS = (
+    ("success", "success_rate"),
+    ("collision", "collision_rate"),
+    ("stalled", "stall_rate"),
+    ("mean \\|dw\\|", "mean_abs_delta_w"),
+)
+
+
+def seed_rows(record: Dict[str, Any], method: str) -> Dict[str, Dict[str, Any]]:
+    """``method``'s rows of a record by set; an error names the methods it has."""
+    rows = {
+        r["test_set"]: r for r in record["rows"] if r["method"] == method and not r.get("noise_std")
+    }
+    if not rows:
+        have = sorted({r["method"] for r in record["rows"]})
+        raise ValueError(f"no rows of method {method!r} (the record has {have})")
+    return rows
+
+
+def _mean_sd(values: List[float]) -> str:
+    sd = statistics.stdev(values) if len(values) > 1 else float("nan")
+    return f"{statistics.fmean(values):.3f} ± {sd:.3f}"
+
+
+def seeds_table(per_seed: List[Dict[str, Dict[str, Any]]], labels: List[str]) -> str:
+    """One row per (set, figure): each seed's value, then mean ± sample standard deviation.
+    Only the sets every seed's record has, with the same task count; a last row per figure
+    averages the sets (each seed's mean over the sets first, then across seeds)."""
+    sets = [name for name in per_seed[0] if all(name in rows for rows in per_seed)]
+    if not sets:
+        raise ValueError("the records share no test set")
+    for name in sets:
+        counts = {rows[name]["episodes"] for rows in per_seed}
+        if len(counts) > 1:
+            raise ValueError(
+                f"{name}: the seeds' records have different task counts {sorted(counts)}"
+            )
+    header = "| set | tasks | figure | " + " | ".join(labels) + " | mean ± sd |"
+    lines = [header, "|" + "---|" * (4 + len(labels))]
+    for title, key in SEED_COLUMNS:
+        for name in sets:
+            values = [rows[name].get(key) for rows in per_seed]
+            if any(v is None for v in values):
+                continue
+            cells = [format(v, ".3f") for v in values]
+            lines.append(
+                f"| {name} | {per_seed[0][name]['episodes']} | {title} | "
+                + " | ".join(cells)
+                + f" | {_mean_sd(values)} |"
+            )
+        means = [statistics.fmean(rows[n][key] for n in sets) for rows in per_seed]
+        cells = [format(v, ".3f") for v in means]
+        lines.append(
+            f"| mean of {len(sets)} sets | - | {title} | "
+            + " | ".join(cells)
+            + f" | {_mean_sd(means)} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("records", nargs="+", type=Path, help="training.evaluate --json files")
+    parser.add_argument(
+        "records", nargs="+", help="training.evaluate --json files (PATH:METHOD with --seeds)"
+    )
     parser.add_argument("--labels", help="comma-separated label per record (for its D3QN rows)")
     parser.add_argument("--compare", action="store_true", help="two records side by side")
     parser.add_argument(
@@ -114,14 +181,41 @@ def main(argv: Optional[List[str]] = None) -> int:
         metavar="A,B",
         help="mean time of method A (first record) and B (second) on the tasks both reached",
     )
+    parser.add_argument(
+        "--seeds",
+        action="store_true",
+        help="one record per training seed, PATH:METHOD each: per-seed figures, mean and spread",
+    )
     args = parser.parse_args(argv)
-    records = [json.loads(p.read_text()) for p in args.records]
+    methods: List[Optional[str]] = [None] * len(args.records)
+    if args.seeds:
+        if len(args.records) < 2:
+            parser.error("--seeds takes at least two records (one per training seed)")
+        paths, methods = [], []
+        for item in args.records:
+            path, sep, method = item.rpartition(":")
+            if not sep or not path or not method:
+                parser.error(f"--seeds: {item!r} is not PATH:METHOD")
+            paths.append(Path(path))
+            methods.append(method)
+    else:
+        paths = [Path(item) for item in args.records]
+    for path in paths:
+        if not path.is_file():
+            parser.error(f"no such record: {path}")
+    records = [json.loads(p.read_text()) for p in paths]
     labels = args.labels.split(",") if args.labels else None
     if labels and len(labels) != len(records):
         parser.error("one label per record")
-    for path, record in zip(args.records, records):
+    for path, record in zip(paths, records):
         print(f"<!-- {path}: {' '.join(record['command'])} at {record['code']} -->")
-    if args.time_to_goal:
+    if args.seeds:
+        try:
+            per_seed = [seed_rows(r, m) for r, m in zip(records, methods)]
+            print(seeds_table(per_seed, labels or [f"seed {i}" for i in range(len(records))]))
+        except ValueError as exc:
+            parser.error(str(exc))
+    elif args.time_to_goal:
         if len(records) != 2:
             parser.error("--time-to-goal takes two records")
         method_a, method_b = args.time_to_goal.split(",")
