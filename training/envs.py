@@ -27,6 +27,7 @@ from drl_local_planner.global_planner import PlanningError, plan_path
 from drl_local_planner.observation import Observation, ObservationBuilder, ObservationConfig
 from drl_local_planner.planner import straight_path
 from drl_local_planner.safety import CostmapView, StopZone
+from training.goal_distance import GoalDistanceField
 
 __all__ = [
     "InProcessNavEnv",
@@ -49,6 +50,9 @@ CURRICULUM_KEYS = (
 )
 
 
+PROGRESS_MEASURES = ("straight", "path")
+
+
 @dataclass
 class RewardConfig:
     """The paper's reward; every weight is a config value."""
@@ -61,10 +65,20 @@ class RewardConfig:
     with distances in 0.1 m cells, i.e. 100 per metre; see README (reward scale)."""
     goal_tolerance: float = 0.2
     """Arrival: closer to the goal than this [m]."""
+    progress: str = "straight"
+    """What "closer to the goal" measures: ``straight``, the straight-line distance (the
+    paper's), or ``path``, the distance through the static world's free space for the
+    robot's footprint (``training.goal_distance``), which falls along a detour round a wall
+    instead of rising. Arrival is the straight-line distance either way."""
 
     def __post_init__(self) -> None:
         tolerance = self.goal_tolerance
         check(tolerance > 0.0, "goal_tolerance", f"must be > 0, got {tolerance}")
+        check(
+            self.progress in PROGRESS_MEASURES,
+            "progress",
+            f"must be one of {list(PROGRESS_MEASURES)}, got {self.progress!r}",
+        )
 
 
 @dataclass
@@ -123,16 +137,41 @@ class NavTask:
         self.goal = (0.0, 0.0)
         self.steps = 0
         self.previous_distance = 0.0
+        self.goal_distance: Optional[GoalDistanceField] = None
 
-    def start(self, robot_xy, goal_xy, max_steps: Optional[int] = None) -> None:
-        """A new episode; ``max_steps`` overrides the configured limit for this one only."""
+    def start(
+        self,
+        robot_xy,
+        goal_xy,
+        max_steps: Optional[int] = None,
+        static: Optional[Tuple[np.ndarray, float, Tuple[float, float]]] = None,
+        robot_radius: float = 0.0,
+    ) -> None:
+        """A new episode; ``max_steps`` overrides the configured limit for this one only.
+        ``static`` (grid, resolution, origin) and ``robot_radius`` are the world the
+        ``path`` progress measure is computed on; the ``straight`` one needs neither."""
         self.goal = (float(goal_xy[0]), float(goal_xy[1]))
         self.steps = 0
         self.episode_max_steps = self.max_steps if max_steps is None else int(max_steps)
-        self.previous_distance = self.distance(robot_xy)
+        self.goal_distance = None
+        if self.reward_cfg.progress == "path":
+            if static is None:
+                raise ValueError("reward.progress 'path' needs the episode's static map")
+            grid, resolution, origin = static
+            self.goal_distance = GoalDistanceField(
+                grid, resolution, origin, self.goal, robot_radius
+            )
+        self.previous_distance = self.progress_distance(robot_xy)
 
     def distance(self, robot_xy) -> float:
+        """Straight-line distance to the goal [m] (arrival, and the episode facts)."""
         return math.hypot(self.goal[0] - robot_xy[0], self.goal[1] - robot_xy[1])
+
+    def progress_distance(self, robot_xy) -> float:
+        """The distance whose decrease the progress term pays for (``reward.progress``)."""
+        if self.goal_distance is None:
+            return self.distance(robot_xy)
+        return self.goal_distance.distance(robot_xy)
 
     def step(self, robot_xy, collided: bool) -> Tuple[float, bool, bool, Dict[str, Any]]:
         """(reward, terminated, truncated, facts) after one control period."""
@@ -140,12 +179,13 @@ class NavTask:
         self.steps += 1
         distance = self.distance(robot_xy)
         arrived = distance < cfg.goal_tolerance
-        reward = cfg.step + cfg.progress_per_metre * (self.previous_distance - distance)
+        progress_distance = self.progress_distance(robot_xy)
+        reward = cfg.step + cfg.progress_per_metre * (self.previous_distance - progress_distance)
         if collided:
             reward += cfg.collision
         elif arrived:
             reward += cfg.arrival
-        self.previous_distance = distance
+        self.previous_distance = progress_distance
         terminated = bool(collided or arrived)
         limit = getattr(self, "episode_max_steps", self.max_steps)
         truncated = bool(not terminated and self.steps >= limit)
@@ -293,7 +333,13 @@ class InProcessNavEnv(NavEnvBase):
         self._static = (grid.astype(np.int8), self.cfg.plan_resolution, origin)
         pose = self.sim.robot_pose()
         self.path = global_path(*self._static, pose[:2], episode.goal, self.sim.footprint_radius())
-        self.task.start(pose[:2], episode.goal, task.get("max_steps"))
+        self.task.start(
+            pose[:2],
+            episode.goal,
+            task.get("max_steps"),
+            static=self._static,
+            robot_radius=self.sim.footprint_radius(),
+        )
         observation = self._observe(self.sim.last_report, pose)
         info = {
             "episode_seed": episode_seed,

@@ -464,7 +464,9 @@ class RosBridgeNavEnv(NavEnvBase):
         self.builder.reset()
         obs, _ = self._observe(stamp_ns)
         self._pose = pose
-        self.task.start(pose[:2], goal, task.get("max_steps"))
+        self.task.start(
+            pose[:2], goal, task.get("max_steps"), static=self._static, robot_radius=self._radius
+        )
         info = {
             "episode_seed": episode_seed,
             "world_id": answer.world_id,
