@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import runpy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,3 +116,13 @@ def test_the_env_trains_on_path_progress():
     _, reward, *_ = env.step(0)
     assert np.isfinite(reward)
     assert env.task.goal_distance is not None
+
+
+def test_the_tool_draws_both_potentials_of_a_u_trap_world(tmp_path):
+    tool = Path(__file__).resolve().parents[1] / "tools" / "plot_goal_distance.py"
+    module = runpy.run_path(str(tool), run_name="plot_goal_distance")
+    _, scenario = module["first_u_trap"](0)
+    assert "passages" not in scenario.features
+    out = tmp_path / "goal_distance.png"
+    assert module["main"]([str(out)]) == 0
+    assert out.stat().st_size > 20_000
