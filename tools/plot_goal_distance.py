@@ -22,7 +22,6 @@ import numpy as np
 from box2d_sim.loaders import load_model
 from box2d_sim.scenario import ScenarioConfig, generate_scenario
 from box2d_sim.simulation import default_model_file
-from drl_local_planner.global_planner import inflate_obstacles
 from training.goal_distance import GoalDistanceField
 
 RESOLUTION = 0.05
@@ -54,7 +53,7 @@ def plot_goal_distance(path: str, seed: int = 0) -> None:
     rows = round((ymax - ymin) / RESOLUTION)
     grid = scenario.world.rasterize(RESOLUTION, (xmin, ymin), cols, rows).astype(np.int8)
     free_space = GoalDistanceField(grid, RESOLUTION, (xmin, ymin), scenario.goal, radius)
-    blocked, _ = inflate_obstacles(grid >= 65, RESOLUTION, radius)
+    blocked = free_space.blocked
     xs = xmin + (np.arange(cols) + 0.5) * RESOLUTION
     ys = ymin + (np.arange(rows) + 0.5) * RESOLUTION
     straight = np.hypot(xs[None, :] - scenario.goal[0], ys[:, None] - scenario.goal[1])

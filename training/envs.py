@@ -179,7 +179,10 @@ class NavTask:
         self.steps += 1
         distance = self.distance(robot_xy)
         arrived = distance < cfg.goal_tolerance
-        progress_distance = self.progress_distance(robot_xy)
+        # The straight-line measure is the distance just computed: no second hypot per step.
+        progress_distance = (
+            distance if self.goal_distance is None else self.goal_distance.distance(robot_xy)
+        )
         reward = cfg.step + cfg.progress_per_metre * (self.previous_distance - progress_distance)
         if collided:
             reward += cfg.collision

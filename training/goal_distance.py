@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import skfmm
 
-from drl_local_planner.global_planner import inflate_obstacles
+from drl_local_planner.global_planner import _obstacle_mask, inflate_obstacles
 
 __all__ = ["GoalDistanceField"]
 
@@ -61,10 +61,14 @@ class GoalDistanceField:
         goal_cell = (math.floor(gx + 0.5), math.floor(gy + 0.5))
         if not (0 <= goal_cell[0] < width and 0 <= goal_cell[1] < height):
             raise ValueError(f"goal distance: goal {self.goal} is outside the map")
-        blocked, _ = inflate_obstacles(grid.astype(np.int16) >= 65, resolution, robot_radius)
+        # The global planner's reading of the raster: >= 65 is an obstacle, unknown is not.
+        obstacles = _obstacle_mask(grid, allow_unknown=True, occupied_threshold=65)
+        blocked, _ = inflate_obstacles(obstacles, resolution, robot_radius)
         # The goal's own cell is always a source: the generator places goals where the
         # footprint fits, and a rounding miss of the raster must not lose the episode.
         blocked[goal_cell[1], goal_cell[0]] = False
+        self.blocked = blocked
+        """Cells the robot's centre cannot reach (obstacles inflated by its radius)."""
         self.field = self._march(blocked, goal_cell)
 
     def _cell_coordinates(self, xy: Sequence[float]) -> Tuple[float, float]:
