@@ -176,3 +176,53 @@ def test_a_one_period_stop_zone_leaves_a_braking_base_too_little_room(tmp_path):
             break
     assert zeroed_at is not None, "the stop zone zeroed the command"
     assert info["collision"], f"zeroed at x, v = {zeroed_at}, and still hit the wall"
+
+
+def test_no_progress_reward_scales_with_the_time_since_progress():
+    task = NavTask(RewardConfig(no_progress=-5.0), max_steps=10)
+    task.start((0.0, 0.0), (5.0, 0.0))
+    assert task.step((0.0, 0.0), False, without_progress=0.0)[0] == pytest.approx(-5.0)
+    assert task.step((0.0, 0.0), False, without_progress=0.5)[0] == pytest.approx(-7.5)
+    assert task.step((0.0, 0.0), False, without_progress=1.0)[0] == pytest.approx(-10.0)
+    # The paper's reward (the default) has no such term, whatever the time since progress.
+    plain = NavTask(RewardConfig(), max_steps=10)
+    plain.start((0.0, 0.0), (5.0, 0.0))
+    assert plain.step((0.0, 0.0), False, without_progress=1.0)[0] == pytest.approx(-5.0)
+
+
+def test_no_progress_reward_needs_the_time_since_progress_in_the_observation():
+    with pytest.raises(ValueError, match=r"reward\.no_progress.*progress_horizon > 0"):
+        NavEnvConfig.from_dict({"reward": {"no_progress": -5.0}})
+    config = NavEnvConfig.from_dict(
+        {"reward": {"no_progress": -5.0}, "observation": {"progress_horizon": 4}}
+    )
+    assert config.reward.no_progress == -5.0
+
+
+def test_standing_still_costs_more_the_longer_it_lasts(tmp_path):
+    """The robot stands in front of the wall: the step reward falls over the horizon, then
+    stays at step + no_progress; the observation's last value is what it is scaled by."""
+    model = Path(__file__).resolve().parents[1] / "box2d_sim/models/robot.model.yaml"
+    world = tmp_path / "wall.world.yaml"
+    world.write_text(
+        "bounds: [0.0, 0.0, 4.0, 4.0]\n"
+        "obstacles:\n"
+        "  - {type: wall, name: wall, start: [1.5, 0.8], end: [1.5, 3.2], thickness: 0.1}\n"
+        f"robots:\n  - {{name: robot, model: {model}, pose: [0.9, 2.0, 0.0]}}\n"
+    )
+    config = NavEnvConfig(
+        sim={"world_file": str(world)},
+        observation={"progress_horizon": 4},
+        reward=RewardConfig(no_progress=-5.0),
+    )
+    env = InProcessNavEnv(config)
+    env.reset(seed=0, options={"task": {"start": (0.9, 2.0, 0.0), "goal": (3.0, 2.0)}})
+    stand = 3  # (v, w) = (0, 0)
+    rewards, scaled_by = [], []
+    for _ in range(7):
+        obs, reward, terminated, _, _ = env.step(stand)
+        assert not terminated
+        rewards.append(reward)
+        scaled_by.append(float(obs["vector"][4]))
+    assert scaled_by == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.0, 1.0, 1.0])
+    assert rewards == pytest.approx([-5.0 - 5.0 * s for s in scaled_by], abs=1e-3)

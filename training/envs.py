@@ -70,6 +70,15 @@ class RewardConfig:
     paper's), or ``path``, the distance through the static world's free space for the
     robot's footprint (``training.goal_distance``), which falls along a detour round a wall
     instead of rising. Arrival is the straight-line distance either way."""
+    no_progress: float = 0.0
+    """Reward per step at the full time since progress, scaled by the observation's time
+    since progress (0 just after progress, 1 from ``observation.progress_horizon`` periods
+    without it on). Negative: standing still, or turning in place, costs more the longer it
+    lasts. The paper's reward has none (0.0). With gamma 0.99 and the step reward -5, a
+    robot that stands forever is worth -5 / (1 - 0.99) = -500, a collision's reward, so the
+    paper's reward cannot tell an endless stall from a crash; -5 here makes it -1000. It is
+    a function of the observation (Markov) only with the time since progress in it, so it
+    needs ``observation.progress_horizon`` > 0."""
 
     def __post_init__(self) -> None:
         tolerance = self.goal_tolerance
@@ -112,9 +121,16 @@ class NavEnvConfig:
         # typo is named here and not inside an env constructor minutes later.
         load_dataclass(SimulationConfig, self.sim, "sim")
         load_dataclass(CostmapConfig, self.costmap, "costmap")
-        load_dataclass(ObservationConfig, self.observation, "observation")
+        observation = load_dataclass(ObservationConfig, self.observation, "observation")
         if isinstance(self.reward, dict):
             self.reward = load_dataclass(RewardConfig, self.reward, "reward")
+        check(
+            self.reward.no_progress == 0.0 or observation.progress_horizon > 0,
+            "reward.no_progress",
+            f"{self.reward.no_progress} needs observation.progress_horizon > 0 (the time since"
+            " progress it is scaled by must be in the observation), got progress_horizon"
+            f" {observation.progress_horizon}",
+        )
         check(self.max_steps >= 1, "max_steps", f"must be >= 1, got {self.max_steps}")
         check(
             self.plan_resolution > 0.0,
@@ -173,8 +189,12 @@ class NavTask:
             return self.distance(robot_xy)
         return self.goal_distance.distance(robot_xy)
 
-    def step(self, robot_xy, collided: bool) -> Tuple[float, bool, bool, Dict[str, Any]]:
-        """(reward, terminated, truncated, facts) after one control period."""
+    def step(
+        self, robot_xy, collided: bool, without_progress: float = 0.0
+    ) -> Tuple[float, bool, bool, Dict[str, Any]]:
+        """(reward, terminated, truncated, facts) after one control period.
+        ``without_progress`` is the observation's time since progress, 0..1, which
+        ``reward.no_progress`` is scaled by."""
         cfg = self.reward_cfg
         self.steps += 1
         distance = self.distance(robot_xy)
@@ -184,6 +204,7 @@ class NavTask:
             distance if self.goal_distance is None else self.goal_distance.distance(robot_xy)
         )
         reward = cfg.step + cfg.progress_per_metre * (self.previous_distance - progress_distance)
+        reward += cfg.no_progress * without_progress
         if collided:
             reward += cfg.collision
         elif arrived:
@@ -259,6 +280,15 @@ class NavEnvBase(gym.Env):
     def planner_inputs(self):
         """What a deployed local planner gets this step (``local_planner.PlannerInputs``)."""
         raise NotImplementedError
+
+    def without_progress(self) -> float:
+        """The observation's time since progress, 0..1 (0 without ``progress_horizon``): what
+        ``reward.no_progress`` is scaled by. Counted per observation built, so a step with
+        ``observe=False`` leaves it as it was."""
+        horizon = self.obs_cfg.progress_horizon
+        if horizon <= 0:
+            return 0.0
+        return min(self.builder.periods_since_progress, horizon) / horizon
 
     def clear_costmap(self) -> None:
         """Forget the local costmap's obstacles, as costmap_node's ``clear_costmaps`` does
@@ -391,7 +421,9 @@ class InProcessNavEnv(NavEnvBase):
         report = self.sim.step()
         pose = self.sim.robot_pose()
         observation = self._observe(report, pose, observe)
-        reward, terminated, truncated, facts = self.task.step(pose[:2], bool(report.collisions))
+        reward, terminated, truncated, facts = self.task.step(
+            pose[:2], bool(report.collisions), self.without_progress()
+        )
         info = dict(
             facts, pose=pose, goal=self.task.goal, hit=sorted({c.hit for c in report.collisions})
         )

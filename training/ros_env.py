@@ -501,7 +501,9 @@ class RosBridgeNavEnv(NavEnvBase):
         pose = (answer.pose.x, answer.pose.y, answer.pose.theta)
         # The step's ground-truth Pose2D carries the yaw exactly (odometry as a quaternion).
         self._pose = pose
-        reward, terminated, truncated, facts = self.task.step(pose[:2], bool(answer.collision))
+        reward, terminated, truncated, facts = self.task.step(
+            pose[:2], bool(answer.collision), self.without_progress()
+        )
         info = dict(facts, pose=pose, goal=self.task.goal, hit=sorted(answer.hit))
         return (None if obs is None else obs_dict(obs)), reward, terminated, truncated, info
 
