@@ -50,14 +50,15 @@ def test_a_robot_that_moves_did_not_stall_and_summaries_count_shares():
     assert stall_facts(cycles([3]), V_VALUES, 0.1) is None  # too short to tell
     stalls = [
         {"in_place_share": 1.0, "distinct_actions": 2, "q_gap": 3.0, "q_spread": 5.0,
-         "clearance": 0.2, "goal_behind_wall": True, "safety_stops": 0},
+         "q_best": 20.0, "clearance": 0.2, "goal_behind_wall": True, "safety_stops": 0},
         {"in_place_share": 0.0, "distinct_actions": 5, "q_gap": -6.0, "q_spread": 30.0,
-         "clearance": 0.4, "goal_behind_wall": False, "safety_stops": 40},
+         "q_best": -40.0, "clearance": 0.4, "goal_behind_wall": False, "safety_stops": 40},
     ]  # fmt: skip
     s = summarize(stalls, ["timeout", "timeout", "arrived", "aborted"])
     assert (s["failed"], s["stalled"]) == (3, 2)
     assert s["two_or_fewer_actions"] == 0.5 and s["in_contact"] == 0.5
     assert s["goal_behind_wall"] == 0.5 and s["safety_stopped"] == 0.5
+    assert (s["q_best_median"], s["q_best_min"]) == (-10.0, -40.0)
     assert s["q_gap_median"] == -1.5
 
 
@@ -78,3 +79,26 @@ def test_the_diagnosis_runs_the_turn_hysteresis_it_is_given(monkeypatch, tmp_pat
     assert record["turn_hysteresis"] == 0.0 and record["sets"]["static"]["tasks"] == 1
     with pytest.raises(SystemExit):
         stalls.main(["--turn-hysteresis", "-1"])
+
+
+def test_summarize_reprints_a_record_and_names_a_file_that_is_not_one(tmp_path, capsys):
+    stall = {
+        "in_place_share": 1.0, "distinct_actions": 2, "q_gap": 3.0, "q_spread": 5.0,
+        "q_best": 12.5, "clearance": 0.2, "goal_behind_wall": True, "safety_stops": 0,
+    }  # fmt: skip
+    record = {
+        "command": ["python", "-m", "training.stalls", "--sets", "traps"],
+        "code": {"commit": "0123456789abcdef", "dirty": False},
+        "sets": {"traps": {"tasks": 3, "outcomes": {"arrived": 1, "timeout": 2},
+                           "stalls": [stall], "summary": {}}},
+    }  # fmt: skip
+    path = tmp_path / "stalls.json"
+    path.write_text(json.dumps(record))
+    assert stalls.main(["--summarize", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "at 0123456" in out
+    assert "failed   2  stalled   1" in out and "best Q 12.5 (min 12.5)" in out
+    not_a_record = tmp_path / "notes.txt"
+    not_a_record.write_text("hello")
+    assert stalls.main(["--summarize", str(not_a_record)]) == 2
+    assert "not a training.stalls record" in capsys.readouterr().err

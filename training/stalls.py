@@ -12,12 +12,19 @@ at its last cycle:
 - ``q_gap``: best Q among the in-place actions minus best Q among the moving ones (a small
   positive gap is a near-tie that the greedy policy breaks towards standing still);
 - ``q_spread``: max minus min over all 28 actions (how much the network tells them apart);
+- ``q_best``: the best action's Q, what the network expects the rest of the task to be worth
+  (standing still until the step limit is worth at most step / (1 - gamma) = -500 under the
+  paper's reward; a stall whose ``q_best`` is far above it is one the network does not know
+  it is in);
 - ``clearance``: from the robot's centre to the nearest lethal cell centre of the costmap
   window [m] (with the 0.2 m footprint and 0.1 m cells, <= 0.25 m is in contact: training
   episodes end at contact, so such states were never trained on);
 - ``goal_behind_wall``: the straight line to the local goal crosses a lethal cell;
 - ``safety_stops``: cycles of the task whose command the safety layer zeroed (a policy that
   asks to move while the robot stands still is being stopped by the stop zone).
+
+`--summarize RECORD` prints the summaries of a record written with `--json`, computed again
+from its stalls (so an older record shows the summary's newer columns); nothing is run.
 
 `--turn-hysteresis Q` diagnoses the D3QN with planner_node's ``~turn_hysteresis`` Q (default:
 the node's; 0 = plain argmax, where the stall's cause shows before the hysteresis hides part
@@ -189,9 +196,11 @@ def summarize(stalls: List[Dict[str, Any]], outcomes: List[str]) -> Dict[str, An
         values = [s[key] for s in stalls if s.get(key) is not None]
         return sum(map(test, values)) / len(values) if values else None
 
+    def values(key):
+        return [s[key] for s in stalls if s.get(key) is not None]
+
     def median(key):
-        values = [s[key] for s in stalls if s.get(key) is not None]
-        return float(np.median(values)) if values else None
+        return float(np.median(values(key))) if values(key) else None
 
     return {
         "failed": failed,
@@ -200,6 +209,8 @@ def summarize(stalls: List[Dict[str, Any]], outcomes: List[str]) -> Dict[str, An
         "two_or_fewer_actions": share("distinct_actions", lambda n: n <= 2),
         "q_gap_median": median("q_gap"),
         "q_spread_median": median("q_spread"),
+        "q_best_median": median("q_best"),
+        "q_best_min": float(min(values("q_best"))) if values("q_best") else None,
         "in_contact": share("clearance", lambda d: d <= 0.25),
         "goal_behind_wall": share("goal_behind_wall", bool),
         "safety_stopped": share("safety_stops", lambda n: n > 0),
@@ -215,9 +226,27 @@ def format_summary(name: str, s: Dict[str, Any]) -> str:
         f"in place {f(s['in_place_share_median'], '.2f')}  "
         f"<=2 actions {f(s['two_or_fewer_actions'], '.2f')}  "
         f"Q gap {f(s['q_gap_median'], '.1f')}  Q spread {f(s['q_spread_median'], '.1f')}  "
+        f"best Q {f(s.get('q_best_median'), '.1f')} (min {f(s.get('q_best_min'), '.1f')})  "
         f"contact {f(s['in_contact'], '.2f')}  goal behind wall {f(s['goal_behind_wall'], '.2f')}  "
         f"safety stops {f(s['safety_stopped'], '.2f')}"
     )
+
+
+def print_record(path: Path) -> int:
+    """Each set's summary of a record written by ``--json``, recomputed from its stalls."""
+    try:
+        record = json.loads(path.read_text())
+        sets = record["sets"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        print(f"{path}: not a training.stalls record ({err!r})", file=sys.stderr)
+        return 2
+    code = record.get("code") or {}
+    commit = code.get("commit", "?")[:7] + (" dirty" if code.get("dirty") else "")
+    print(f"{path}: {' '.join(record.get('command', []))} (at {commit})")
+    for name, entry in sets.items():
+        outcomes = [k for k, n in entry["outcomes"].items() for _ in range(n)]
+        print(format_summary(name, summarize(entry["stalls"], outcomes)))
+    return 0
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -238,7 +267,15 @@ def main(argv: Optional[List[str]] = None) -> int:
         f"{PlannerNodeConfig().turn_hysteresis:g}; 0 = plain argmax)",
     )
     parser.add_argument("--json", type=Path, help="write every stall and the summary here")
+    parser.add_argument(
+        "--summarize",
+        type=Path,
+        metavar="RECORD",
+        help="print the summaries of a --json record (recomputed from its stalls); runs nothing",
+    )
     args = parser.parse_args(argv)
+    if args.summarize is not None:
+        return print_record(args.summarize)
     if args.turn_hysteresis is not None and not args.turn_hysteresis >= 0:
         parser.error(f"--turn-hysteresis must be >= 0, got {args.turn_hysteresis}")
     sets = [s for s in args.sets.split(",") if s]
