@@ -7,6 +7,8 @@ import pytest
 import torch
 import yaml
 
+from tests.training_fakes import TinyQ as FakeEnvQ
+from tests.training_fakes import fake_factory, small_config
 from training.d3qn import (
     D3QNAgent,
     D3QNConfig,
@@ -14,9 +16,11 @@ from training.d3qn import (
     beta_at,
     double_dqn_target,
     epsilon_at,
+    lr_at,
     max_target,
 )
 from training.replay import Batch
+from training.trainer import train
 
 torch.set_num_threads(1)
 
@@ -60,6 +64,39 @@ def test_epsilon_and_beta_schedules():
     for bad in (None, 0, 1.5, True):
         with pytest.raises(D3QNConfigError, match="per_beta_steps"):
             D3QNConfig(per_beta_steps=bad)
+
+
+def test_the_learning_rate_decays_linearly_after_its_start_and_is_constant_without_an_end():
+    assert lr_at(250_000, D3QNConfig(lr=5e-4)) == 5e-4  # the paper's: constant
+    cfg = D3QNConfig(lr=5e-4, lr_end=5e-5, lr_decay_start=100, lr_decay_steps=200)
+    assert lr_at(0, cfg) == lr_at(100, cfg) == 5e-4
+    assert lr_at(200, cfg) == pytest.approx(2.75e-4)
+    assert lr_at(300, cfg) == lr_at(10_000, cfg) == pytest.approx(5e-5)
+    for bad in (0.0, -1e-4, float("inf"), "5e-5", True):
+        with pytest.raises(D3QNConfigError, match="lr_end"):
+            D3QNConfig(lr_end=bad)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(D3QNConfigError, match="lr_decay_start"):
+            D3QNConfig(lr_decay_start=bad)
+    with pytest.raises(D3QNConfigError, match="lr_decay_steps"):
+        D3QNConfig(lr_decay_steps=0)
+
+
+def test_the_trainer_sets_the_scheduled_learning_rate_before_each_update(tmp_path, monkeypatch):
+    rates = []
+
+    def update(self, batch):
+        rates.append(self.optimizer.param_groups[0]["lr"])
+        n = len(batch.actions)
+        return {"loss": 0.0, "mean_q": 0.0, "td_abs_mean": 0.0, "td_errors": np.zeros(n)}
+
+    monkeypatch.setattr(D3QNAgent, "update", update)
+    decay = {"lr": 3e-3, "lr_end": 3e-4, "lr_decay_start": 200, "lr_decay_steps": 200}
+    cfg = small_config(tmp_path / "run", d3qn=decay)
+    train(cfg, env_factory=fake_factory(), network_factory=FakeEnvQ, progress=False)
+    assert rates[0] == pytest.approx(3e-3) and rates[-1] == pytest.approx(3e-4)
+    assert all(a >= b for a, b in zip(rates, rates[1:])), "the rate only falls"
+    assert any(3e-4 < r < 3e-3 for r in rates), "and falls linearly in between"
 
 
 def test_config_from_yaml_rejects_unknown_keys_and_bad_values(tmp_path):

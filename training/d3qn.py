@@ -41,6 +41,7 @@ __all__ = [
     "epsilon_at",
     "epsilon_greedy",
     "forward_q",
+    "lr_at",
     "max_target",
 ]
 
@@ -54,7 +55,17 @@ class D3QNConfig:
     """Hyper-parameters of the learner; the ``d3qn:`` block of a training config."""
 
     lr: float = 5e-4
-    """Adam learning rate (paper Table 1)."""
+    """Adam learning rate (paper Table 1); with ``lr_end`` set, the rate until
+    ``lr_decay_start``."""
+    lr_end: Optional[float] = None
+    """The learning rate at the end of a linear decay from ``lr``, which runs from env step
+    ``lr_decay_start`` over ``lr_decay_steps`` and stays there; None (the paper's): constant.
+    Why: the recipe's validation plateaus after about 100k steps and falls late in some
+    runs, which a rate that is still large late lets one batch of bad targets do."""
+    lr_decay_start: int = 0
+    """Env step where the learning rate starts to fall towards ``lr_end``."""
+    lr_decay_steps: int = 1
+    """Env steps over which the learning rate falls from ``lr`` to ``lr_end``."""
     gamma: float = 0.99
     """Discount (paper Table 1)."""
     batch_size: int = 1024
@@ -105,6 +116,7 @@ class D3QNConfig:
     def __post_init__(self) -> None:
         positive_int = ("batch_size", "replay_capacity", "train_every", "target_sync_every")
         positive_int += ("epsilon_decay_steps", "per_beta_steps", "num_threads", "n_step")
+        positive_int += ("lr_decay_steps",)
         for name in positive_int:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -115,6 +127,16 @@ class D3QNConfig:
             )
         if self.learning_starts < 0:
             raise D3QNConfigError(f"d3qn learning_starts must be >= 0, got {self.learning_starts}")
+        start = self.lr_decay_start
+        if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+            raise D3QNConfigError(f"d3qn lr_decay_start must be an integer >= 0, got {start!r}")
+        if self.lr_end is not None:
+            end = self.lr_end
+            if isinstance(end, bool) or not isinstance(end, (int, float)):
+                raise D3QNConfigError(f"d3qn lr_end must be a number or null, got {end!r}")
+            if not (math.isfinite(end) and end > 0.0):
+                raise D3QNConfigError(f"d3qn lr_end must be > 0 (null: no decay), got {end}")
+            self.lr_end = float(end)
         for name in ("double", "bf16"):
             if not isinstance(getattr(self, name), bool):
                 raise D3QNConfigError(
@@ -192,6 +214,15 @@ def epsilon_at(step: int, cfg: D3QNConfig) -> float:
     """Linear from epsilon_start at step 0 to epsilon_end at epsilon_decay_steps, then flat."""
     frac = min(max(step, 0) / cfg.epsilon_decay_steps, 1.0)
     return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+def lr_at(step: int, cfg: D3QNConfig) -> float:
+    """The learning rate at env step ``step``: ``lr`` until ``lr_decay_start``, then linear to
+    ``lr_end`` over ``lr_decay_steps``, then flat; ``lr`` throughout without ``lr_end``."""
+    if cfg.lr_end is None:
+        return cfg.lr
+    frac = min(max(step - cfg.lr_decay_start, 0) / cfg.lr_decay_steps, 1.0)
+    return cfg.lr + frac * (cfg.lr_end - cfg.lr)
 
 
 def beta_at(step: int, cfg: D3QNConfig) -> float:

@@ -106,7 +106,15 @@ import yaml
 from drl_local_planner.fileio import atomic_open, atomic_write_text
 from training.collect import Collector, EnvSpec, Episode, env_spec
 from training.curriculum import Curriculum, CurriculumConfig
-from training.d3qn import D3QNAgent, D3QNConfig, beta_at, default_network, epsilon_at, network_of
+from training.d3qn import (
+    D3QNAgent,
+    D3QNConfig,
+    beta_at,
+    default_network,
+    epsilon_at,
+    lr_at,
+    network_of,
+)
 from training.replay import PrioritizedReplay, Steps
 
 __all__ = ["LOG_COLUMNS", "TrainConfig", "TrainConfigError", "TrainResult", "TrainingRun", "train"]
@@ -547,6 +555,10 @@ class TrainingRun:
             # Drawn from the update count, so a resumed run mirrors the rows it would have.
             rng = np.random.default_rng([self.cfg.seed, 3, self.agent.updates])
             batch = self.mirror.augment(batch, d.mirror, rng)
+        if d.lr_end is not None:
+            # From the env step, so that a resumed run's rate is the one it would have had.
+            for group in self.agent.optimizer.param_groups:
+                group["lr"] = lr_at(self.step, d)
         out = self.agent.update(batch)
         self.replay.update_priorities(batch.indices, out["td_errors"])
         self.agent.maybe_sync_target()
