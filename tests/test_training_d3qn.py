@@ -80,6 +80,8 @@ def test_the_learning_rate_decays_linearly_after_its_start_and_is_constant_witho
             D3QNConfig(lr_decay_start=bad)
     with pytest.raises(D3QNConfigError, match="lr_decay_steps"):
         D3QNConfig(lr_decay_steps=0)
+    with pytest.raises(D3QNConfigError, match=r"write 5\.0e-5"):
+        D3QNConfig(lr_end="5e-5")
 
 
 def test_the_trainer_sets_the_scheduled_learning_rate_before_each_update(tmp_path, monkeypatch):

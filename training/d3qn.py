@@ -133,7 +133,10 @@ class D3QNConfig:
         if self.lr_end is not None:
             end = self.lr_end
             if isinstance(end, bool) or not isinstance(end, (int, float)):
-                raise D3QNConfigError(f"d3qn lr_end must be a number or null, got {end!r}")
+                hint = (
+                    " (YAML reads 5e-5 as a string: write 5.0e-5)" if isinstance(end, str) else ""
+                )
+                raise D3QNConfigError(f"d3qn lr_end must be a number or null, got {end!r}{hint}")
             if not (math.isfinite(end) and end > 0.0):
                 raise D3QNConfigError(f"d3qn lr_end must be > 0 (null: no decay), got {end}")
             self.lr_end = float(end)
