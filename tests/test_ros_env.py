@@ -21,11 +21,21 @@ CONFIG = NavEnvConfig(
 )
 
 
-@pytest.fixture
-def bridge(ros_nodes, rospy_client, tmp_path):
+# The time since progress as a fifth input and the reward's cost on it: both transports
+# must count it the same way, or the same run would learn another reward over ROS.
+CONFIG_NO_PROGRESS = NavEnvConfig(
+    sim=dict(CONFIG.sim),
+    observation={"progress_horizon": 10},
+    reward={"no_progress": -5.0},
+)
+
+
+@pytest.fixture(params=["paper", "no_progress"])
+def bridge(request, ros_nodes, rospy_client, tmp_path):
     from training.ros_env import RosBridgeNavEnv
 
-    env = RosBridgeNavEnv(ros_nodes.namespace, CONFIG, start_world=True, log_dir=tmp_path)
+    config = CONFIG if request.param == "paper" else CONFIG_NO_PROGRESS
+    env = RosBridgeNavEnv(ros_nodes.namespace, config, start_world=True, log_dir=tmp_path)
     try:
         yield env
     finally:
@@ -33,7 +43,7 @@ def bridge(ros_nodes, rospy_client, tmp_path):
 
 
 def test_bridge_and_in_process_give_identical_episodes(bridge):
-    local = InProcessNavEnv(CONFIG)
+    local = InProcessNavEnv(bridge.cfg)
     for seed in (7, 8):
         obs_a, info_a = bridge.reset(seed=seed)
         obs_b, info_b = local.reset(seed=seed)
@@ -42,6 +52,7 @@ def test_bridge_and_in_process_give_identical_episodes(bridge):
         np.testing.assert_allclose(obs_a["vector"], obs_b["vector"], rtol=0, atol=1e-6)
         rng = np.random.default_rng(seed)
         steps = 0
+        stuck_steps = 0  # steps whose reward carried the no_progress cost
         while True:
             # Mostly forward, so episodes end by arrival or collision as well as by time.
             action = int(rng.choice([17, 24, 10, 3, 26, 20]))
@@ -54,9 +65,12 @@ def test_bridge_and_in_process_give_identical_episodes(bridge):
             assert a[1] == pytest.approx(b[1], abs=1e-6)
             assert a[2:4] == b[2:4]
             assert a[4]["collision"] == b[4]["collision"]
+            stuck_steps += bridge.without_progress() > 0.0
             if a[2] or a[3]:
                 break
         assert steps >= 1
+        if bridge.cfg.reward.no_progress:
+            assert stuck_steps > 0, "the episode never paid the no_progress cost"
 
 
 def test_bridge_passes_check_env(bridge):
