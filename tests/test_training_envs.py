@@ -118,8 +118,9 @@ def test_curriculum_params_apply_at_reset():
         env.set_curriculum({"obstacles": 3})
 
 
-def _facing_a_wall(tmp_path, stop_zone: bool) -> InProcessNavEnv:
-    """The robot 0.55 m in front of a wall (its edge 0.35 m from it), goal behind the wall."""
+def _facing_a_wall(tmp_path, stop_zone: bool = False, **config) -> InProcessNavEnv:
+    """The robot 0.55 m in front of a wall (its edge 0.35 m from it), goal behind the wall;
+    ``config``: further NavEnvConfig fields."""
     model = Path(__file__).resolve().parents[1] / "box2d_sim/models/robot.model.yaml"
     world = tmp_path / "wall.world.yaml"
     world.write_text(
@@ -128,7 +129,9 @@ def _facing_a_wall(tmp_path, stop_zone: bool) -> InProcessNavEnv:
         "  - {type: wall, name: wall, start: [1.5, 0.8], end: [1.5, 3.2], thickness: 0.1}\n"
         f"robots:\n  - {{name: robot, model: {model}, pose: [0.9, 2.0, 0.0]}}\n"
     )
-    env = InProcessNavEnv(NavEnvConfig(sim={"world_file": str(world)}, stop_zone=stop_zone))
+    env = InProcessNavEnv(
+        NavEnvConfig(sim={"world_file": str(world)}, stop_zone=stop_zone, **config)
+    )
     env.reset(seed=0, options={"task": {"start": (0.9, 2.0, 0.0), "goal": (3.0, 2.0)}})
     return env
 
@@ -202,21 +205,11 @@ def test_no_progress_reward_needs_the_time_since_progress_in_the_observation():
 def test_standing_still_costs_more_the_longer_it_lasts(tmp_path):
     """The robot stands in front of the wall: the step reward falls over the horizon, then
     stays at step + no_progress; the observation's last value is what it is scaled by."""
-    model = Path(__file__).resolve().parents[1] / "box2d_sim/models/robot.model.yaml"
-    world = tmp_path / "wall.world.yaml"
-    world.write_text(
-        "bounds: [0.0, 0.0, 4.0, 4.0]\n"
-        "obstacles:\n"
-        "  - {type: wall, name: wall, start: [1.5, 0.8], end: [1.5, 3.2], thickness: 0.1}\n"
-        f"robots:\n  - {{name: robot, model: {model}, pose: [0.9, 2.0, 0.0]}}\n"
-    )
-    config = NavEnvConfig(
-        sim={"world_file": str(world)},
+    env = _facing_a_wall(
+        tmp_path,
         observation={"progress_horizon": 4},
         reward=RewardConfig(no_progress=-5.0),
     )
-    env = InProcessNavEnv(config)
-    env.reset(seed=0, options={"task": {"start": (0.9, 2.0, 0.0), "goal": (3.0, 2.0)}})
     stand = 3  # (v, w) = (0, 0)
     rewards, scaled_by = [], []
     for _ in range(7):

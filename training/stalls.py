@@ -192,15 +192,18 @@ def diagnose(
 def summarize(stalls: List[Dict[str, Any]], outcomes: List[str]) -> Dict[str, Any]:
     failed = sum(o in ("timeout", "aborted") for o in outcomes)
 
-    def share(key, test):
-        values = [s[key] for s in stalls if s.get(key) is not None]
-        return sum(map(test, values)) / len(values) if values else None
-
     def values(key):
         return [s[key] for s in stalls if s.get(key) is not None]
 
+    def share(key, test):
+        found = values(key)
+        return sum(map(test, found)) / len(found) if found else None
+
     def median(key):
-        return float(np.median(values(key))) if values(key) else None
+        found = values(key)
+        return float(np.median(found)) if found else None
+
+    best = values("q_best")
 
     return {
         "failed": failed,
@@ -210,7 +213,7 @@ def summarize(stalls: List[Dict[str, Any]], outcomes: List[str]) -> Dict[str, An
         "q_gap_median": median("q_gap"),
         "q_spread_median": median("q_spread"),
         "q_best_median": median("q_best"),
-        "q_best_min": float(min(values("q_best"))) if values("q_best") else None,
+        "q_best_min": float(min(best)) if best else None,
         "in_contact": share("clearance", lambda d: d <= 0.25),
         "goal_behind_wall": share("goal_behind_wall", bool),
         "safety_stopped": share("safety_stops", lambda n: n > 0),
