@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import os
 import runpy
@@ -326,3 +327,20 @@ def test_run_record_lists_every_call_and_exports_say_what_made_them(tmp_path):
 def test_held_out_families_are_refused_for_training_and_validation(config, where):
     with pytest.raises(TrainConfigError, match=where + ".*held out of training"):
         TrainConfig.from_dict(config)
+
+
+def test_cpu_families_config_is_the_mirror_recipe_with_the_family_mix():
+    """cpu_families.yaml is compared in RESULTS.md with the mirror runs of cpu.yaml: it must
+    differ from them only in the families of the last two stages and in what validation
+    runs, so that a change in the results is the family mix's."""
+    base = TrainConfig.from_yaml(os.path.join("training", "configs", "cpu.yaml"))
+    mix = TrainConfig.from_yaml(os.path.join("training", "configs", "cpu_families.yaml"))
+    assert mix.d3qn.mirror == 0.5
+    assert dataclasses.replace(mix.d3qn, mirror=base.d3qn.mirror) == base.d3qn
+    assert mix.env == base.env and mix.total_steps == base.total_steps
+    assert mix.eval_sets == ["static", "moving", "warehouse", "traps"]
+    families = [stage.get("family") for stage in mix.curriculum.stages]
+    assert families == [None, None, None, ["clutter", "clutter", "warehouse"],
+                        ["clutter", "clutter", "warehouse", "traps"]]  # fmt: skip
+    for ours, theirs in zip(mix.curriculum.stages, base.curriculum.stages):
+        assert {k: v for k, v in ours.items() if k != "family"} == theirs
