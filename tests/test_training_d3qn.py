@@ -13,6 +13,7 @@ from training.d3qn import (
     D3QNAgent,
     D3QNConfig,
     D3QNConfigError,
+    advantage_learning_target,
     beta_at,
     double_dqn_target,
     epsilon_at,
@@ -311,3 +312,36 @@ def test_bf16_is_an_opt_in_switch_that_updates_and_acts():
     assert agents[True].optimizer.param_groups[0]["fused"] is True  # this torch has it
     agents[True].load_state_dict(agents[True].state_dict())
     assert agents[True].update(batch)["td_errors"].shape == (8,)
+
+
+def test_advantage_learning_lowers_only_the_targets_of_actions_that_are_not_the_best():
+    target = torch.tensor([10.0, 10.0, 10.0])
+    q_target = torch.tensor([[5.0, 3.0, 1.0], [5.0, 3.0, 1.0], [0.0, 0.0, 2.0]])
+    actions = torch.tensor([0, 2, 0])
+    # gaps 0, 4, 2: the best action keeps its target, the others lose alpha times their gap
+    out = advantage_learning_target(target, q_target, actions, 0.5)
+    torch.testing.assert_close(out, torch.tensor([10.0, 8.0, 9.0]))
+    torch.testing.assert_close(advantage_learning_target(target, q_target, actions, 0.0), target)
+    assert D3QNConfig().advantage_learning == 0.0
+    for bad in (1.0, -0.1, "0.5", True):
+        with pytest.raises(D3QNConfigError, match="advantage_learning"):
+            D3QNConfig(advantage_learning=bad)
+
+
+def test_the_update_applies_advantage_learning_with_the_target_net_at_the_sampled_states():
+    torch.manual_seed(0)
+    plain = D3QNAgent(D3QNConfig(gamma=0.9, grad_clip=0.0), TinyQ)
+    torch.manual_seed(0)
+    gapped = D3QNAgent(D3QNConfig(gamma=0.9, grad_clip=0.0, advantage_learning=0.75), TinyQ)
+    # the online net moves away from the target net so that the gap is the target net's
+    with torch.no_grad():
+        for agent in (plain, gapped):
+            agent.online.fc.bias.add_(torch.tensor([3.0, -1.0, 0.5]))
+    batch = fake_batch(8, seed=3)
+    with torch.no_grad():
+        q_t = gapped.target(torch.as_tensor(batch.maps), torch.as_tensor(batch.vector)).numpy()
+    gap = q_t.max(1) - q_t[np.arange(8), batch.actions]
+    assert (gap > 0).any() and (gap == 0).any()
+    td_plain = plain.update(batch)["td_errors"]
+    td_gapped = gapped.update(batch)["td_errors"]
+    np.testing.assert_allclose(td_gapped, td_plain - 0.75 * gap, rtol=1e-5, atol=1e-6)

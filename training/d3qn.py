@@ -1,10 +1,11 @@
 """Dueling double DQN with prioritized replay (D3QN): config, targets, agent, update.
 
 Read top to bottom: :class:`D3QNConfig` (Table 1 of Chen et al. where the paper says),
-the pure pieces (:func:`double_dqn_target`, :func:`max_target`, :func:`epsilon_at`,
-:func:`beta_at`), then :class:`D3QNAgent` (act, update, target sync, state). The dueling
-aggregation lives in the network (``drl_local_planner.qnetwork.dueling_aggregate``), the
-replay in :mod:`training.replay`, the loop in :mod:`training.trainer`.
+the pure pieces (:func:`double_dqn_target`, :func:`max_target`,
+:func:`advantage_learning_target`, :func:`epsilon_at`, :func:`beta_at`), then
+:class:`D3QNAgent` (act, update, target sync, state). The dueling aggregation lives in
+the network (``drl_local_planner.qnetwork.dueling_aggregate``), the replay in
+:mod:`training.replay`, the loop in :mod:`training.trainer`.
 
 Termination vs truncation (Gymnasium): ``terminated`` (arrival, collision) ends the return,
 so the target is ``r``; ``truncated`` (step limit) does not: the target is still
@@ -13,6 +14,10 @@ so the target is ``r``; ``truncated`` (step limit) does not: the target is still
 n-step (``n_step`` > 1): the replay forms the return of up to n rewards and the observation
 that many steps on (training.replay), and the target discounts it by ``gamma ** m`` of each
 sample instead of ``gamma``.
+
+Advantage learning (``advantage_learning`` > 0, off by default): the target of a sampled
+action that the target net does not rank first is lowered by alpha times its gap to the
+best, which widens the action gap (see the field's note).
 
 Device: the agent's networks live on ``device`` (the CPU by default; training.apex puts its
 learner on CUDA when there is one); arrays go in and come out as numpy on the CPU.
@@ -35,6 +40,7 @@ __all__ = [
     "D3QNConfig",
     "D3QNConfigError",
     "adam",
+    "advantage_learning_target",
     "beta_at",
     "bf16_layout",
     "double_dqn_target",
@@ -104,6 +110,14 @@ class D3QNConfig:
     """torch.set_num_threads for training (process-wide)."""
     n_step: int = 1
     """Steps of reward in each target (1: the one-step target; Ape-X uses 3)."""
+    advantage_learning: float = 0.0
+    """Advantage learning's alpha (Bellemare et al. 2016, "Increasing the Action Gap"), in
+    [0, 1); 0 turns it off. The target loses ``alpha * (max_b Q_target(s, b) -
+    Q_target(s, a))``, which widens the gap between the best action and the others about
+    ``1 / (1 - alpha)`` times and leaves the best action's value as it was. Why: at the
+    deployed planner's stalls the best in-place turn leads the best move by 0.3-4 while
+    the values are about 400 (RESULTS.md, the family-mix section), so a small error in
+    the approximation decides between driving on and turning forever."""
     mirror: float = 0.0
     """Fraction of each minibatch mirrored left-right before the update (training.mirror:
     maps flipped, goal y and w negated, action (v, w) -> (v, -w)); 0 turns it off."""
@@ -155,6 +169,7 @@ class D3QNConfig:
             "per_eps": (0.0, math.inf, False),
             "grad_clip": (0.0, math.inf, True),
             "mirror": (0.0, 1.0, True),
+            "advantage_learning": (0.0, 1.0, True),
             "huber_delta": (0.0, math.inf, False),
         }
         for name, (lo, hi, closed) in ranges.items():
@@ -166,6 +181,10 @@ class D3QNConfig:
             if not ok:
                 raise D3QNConfigError(f"d3qn {name}={value} is outside its range ({lo}, {hi})")
             setattr(self, name, value)
+        if self.advantage_learning >= 1.0:  # the gap would grow without bound
+            raise D3QNConfigError(
+                f"d3qn advantage_learning must be below 1 (0: off), got {self.advantage_learning}"
+            )
 
     @classmethod
     def from_dict(cls, data: Optional[Mapping[str, Any]]) -> D3QNConfig:
@@ -200,6 +219,19 @@ def double_dqn_target(
     best = next_q_online.argmax(dim=1, keepdim=True)
     next_value = next_q_target.gather(1, best).squeeze(1)
     return rewards + gamma * (~terminated).to(rewards.dtype) * next_value
+
+
+def advantage_learning_target(
+    target: torch.Tensor, q_target: torch.Tensor, actions: torch.Tensor, alpha: float
+) -> torch.Tensor:
+    """``target - alpha * (max_b Q_target(s, b) - Q_target(s, a))`` (advantage learning).
+
+    ``target``: (B,) the usual (double DQN or max) target; ``q_target``: (B, A) the target
+    net at the sampled states ``s``; ``actions``: (B,) the actions taken. The best action's
+    target is unchanged; every other action's is lowered by alpha times its gap.
+    """
+    gap = q_target.max(dim=1).values - q_target.gather(1, actions[:, None]).squeeze(1)
+    return target - alpha * gap
 
 
 def max_target(
@@ -375,6 +407,11 @@ class D3QNAgent:
                 target = double_dqn_target(rewards, terminated, next_q_online, next_q_target, gamma)
             else:
                 target = max_target(rewards, terminated, next_q_target, gamma)
+            if cfg.advantage_learning > 0.0:
+                q_target = forward_q(self.target, maps, vector, bf16)
+                target = advantage_learning_target(
+                    target, q_target, actions, cfg.advantage_learning
+                )
 
         q = forward_q(self.online, maps, vector, bf16).gather(1, actions[:, None]).squeeze(1)
         td = target - q
